@@ -1,0 +1,120 @@
+"""`metadiffuser` command line: one subcommand per pipeline stage, and `run` for all of them.
+
+    metadiffuser run [--env point-robot] [--preset cpu] [--out DIR] [--force] [CONFIG FLAGS]
+    metadiffuser collect|pretrain|train|evaluate --out DIR [CONFIG FLAGS]
+    metadiffuser report RUN_DIR [RUN_DIR ...] [--tag TAG]
+
+CONFIG FLAGS override any field of the preset, e.g. `--planner.lam 0.5 --diffusion.beta 1`
+(`metadiffuser run --help` lists them all). A stage started in an existing run directory
+reads its `config.json`; flags given then are applied on top of it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import tyro
+
+from metadiffuser import pipeline
+from metadiffuser.config import PRESETS, Config, make_config
+
+STAGES = ("run", "collect", "pretrain", "train", "evaluate")
+
+
+def _base_config(run: pipeline.RunDir, env: str | None, preset: str | None) -> Config:
+    if run.config.exists() and env is None and preset is None:
+        return pipeline.load_config(run)
+    return make_config(env or "point-robot", preset or "cpu")
+
+
+def _parse_config(base: Config, argv: list[str], prog: str) -> Config:
+    return tyro.cli(Config, default=base, args=argv, prog=prog, config=(tyro.conf.FlagConversionOff,))
+
+
+def _default_out(cfg: Config) -> Path:
+    return Path("runs") / f"{cfg.env}-{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def stage_main(stage: str, argv: list[str]) -> int:
+    pre = argparse.ArgumentParser(prog=f"metadiffuser {stage}", add_help=False)
+    pre.add_argument("--env", default=None)
+    pre.add_argument("--preset", default=None, choices=PRESETS)
+    pre.add_argument("--out", type=Path, default=None)
+    pre.add_argument("--force", action="store_true", help="redo stages whose outputs already exist")
+    pre.add_argument("--tag", default="", help="evaluate: write results-<tag>.json instead of results.json")
+    pre.add_argument("--quiet", action="store_true", help="no progress bars")
+    known, rest = pre.parse_known_args(argv)
+    if known.out is None and stage != "run":
+        print(f"metadiffuser {stage}: --out DIR (the run directory) is required", file=sys.stderr)
+        return 2
+    run = pipeline.RunDir(known.out) if known.out else None
+    base = _base_config(run, known.env, known.preset) if run else make_config(known.env or "point-robot", known.preset or "cpu")
+    if "--help" in rest or "-h" in rest:
+        print(__doc__)
+    cfg = _parse_config(base, rest, f"metadiffuser {stage}")
+    run = run or pipeline.RunDir(_default_out(cfg))
+    progress = not known.quiet
+    if stage == "run":
+        records = pipeline.run_all(cfg, run.root, force=known.force, progress=progress)
+        print(pipeline.write_report(cfg, run, records))
+        print(f"\nrun directory: {run.root}")
+        return 0
+    if stage == "collect":
+        pipeline.save_config(run, cfg)
+        pipeline.collect(cfg, run, force=known.force)
+    elif stage in ("pretrain", "train"):
+        pipeline.check_data(run)
+        pipeline.save_config(run, cfg)
+        fn = pipeline.pretrain if stage == "pretrain" else pipeline.train
+        for seed in cfg.seeds:
+            fn(cfg, run, seed, force=known.force, progress=progress)
+    elif stage == "evaluate":
+        records = pipeline.evaluate(cfg, run, tag=known.tag, progress=progress)
+        print(pipeline.write_report(cfg, run, records, known.tag))
+    return 0
+
+
+def report_main(argv: list[str]) -> int:
+    from metadiffuser.evaluation.report import SUMMARY_COLUMNS, markdown_table, read_results, summarize
+
+    p = argparse.ArgumentParser(prog="metadiffuser report", description="Summarise results.json files of one or more runs")
+    p.add_argument("runs", nargs="+", type=Path)
+    p.add_argument("--tag", default="")
+    p.add_argument("--by", default="env,method,warm_start", help="comma-separated record keys to group by")
+    args = p.parse_args(argv)
+    records = []
+    for r in args.runs:
+        path = r if r.suffix == ".json" else pipeline.RunDir(r).results(args.tag)[0]
+        for rec in read_results(path):
+            rec.setdefault("run", str(r))
+            records.append(rec)
+    keys = tuple(args.by.split(","))
+    rows = summarize(records, keys)
+    print(markdown_table(rows, list(keys) + [c for c in SUMMARY_COLUMNS if c not in keys]))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0
+    cmd, rest = argv[0], argv[1:]
+    try:
+        if cmd in STAGES:
+            return stage_main(cmd, rest)
+        if cmd == "report":
+            return report_main(rest)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"metadiffuser {cmd}: error: {e}", file=sys.stderr)
+        return 2
+    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report',))}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

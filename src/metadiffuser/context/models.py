@@ -1,0 +1,81 @@
+"""Task-oriented context (paper eq. 1): encoder E_phi, reward model R_psi, dynamics model P_omega.
+
+Everything works in normalised units: states, actions and rewards are scaled by the shared
+`TrajectoryNormalizers`. The encoder reads windows of h transitions (s, a, r, s'), embeds each
+window with an MLP (3 hidden layers) and averages the embeddings over the windows it is given,
+so the same encoder aggregates 1 window or 100. R and P are MLPs on (s, a, z); P predicts the
+change of the normalised state.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from metadiffuser.nn.mlp import MLP
+
+
+class ContextEncoder(nn.Module):
+    """E_phi: windows[B, N, h, D_tr] (normalised transitions) -> z[B, z_dim]."""
+
+    def __init__(self, transition_dim: int, h: int, z_dim: int = 64, hidden: int = 128):
+        super().__init__()
+        self.transition_dim, self.h, self.z_dim = transition_dim, h, z_dim
+        self.net = MLP(transition_dim * h, z_dim, hidden=hidden, layers=3)
+
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        if windows.dim() != 4 or windows.shape[2:] != (self.h, self.transition_dim):
+            raise ValueError(
+                f"context encoder expects windows [B, N, {self.h}, {self.transition_dim}], got {tuple(windows.shape)}"
+            )
+        B, N = windows.shape[:2]
+        per_window = self.net(windows.reshape(B, N, -1))
+        return per_window.mean(dim=1)
+
+
+class RewardModel(nn.Module):
+    """R_psi(s, a, z) -> normalised reward."""
+
+    def __init__(self, obs_dim: int, act_dim: int, z_dim: int, hidden: int = 256, layers: int = 3):
+        super().__init__()
+        self.net = MLP(obs_dim + act_dim + z_dim, 1, hidden=hidden, layers=layers)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([s, a, z], dim=-1)).squeeze(-1)
+
+
+class DynamicsModel(nn.Module):
+    """P_omega(s, a, z) -> normalised next state (residual on the normalised state)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, z_dim: int, hidden: int = 256, layers: int = 3):
+        super().__init__()
+        self.net = MLP(obs_dim + act_dim + z_dim, obs_dim, hidden=hidden, layers=layers)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return s + self.net(torch.cat([s, a, z], dim=-1))
+
+
+class ContextModel(nn.Module):
+    """E, R and P trained together; R and P later serve as the dual guide's classifiers."""
+
+    def __init__(self, obs_dim: int, act_dim: int, h: int, z_dim: int = 64, enc_hidden: int = 128, model_hidden: int = 256):
+        super().__init__()
+        self.obs_dim, self.act_dim, self.h, self.z_dim = obs_dim, act_dim, h, z_dim
+        self.encoder = ContextEncoder(2 * obs_dim + act_dim + 1, h, z_dim, enc_hidden)
+        self.reward = RewardModel(obs_dim, act_dim, z_dim, model_hidden)
+        self.dynamics = DynamicsModel(obs_dim, act_dim, z_dim, model_hidden)
+
+    def encode(self, windows: torch.Tensor) -> torch.Tensor:
+        return self.encoder(windows)
+
+    def losses(self, windows: torch.Tensor, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s_next: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Eq. 1 with Gaussian likelihoods of fixed variance (= MSE).
+
+        windows[B, N, h, D] give z for each of B tasks; (s, a, r, s_next)[B, M, ...] are M other
+        transitions of the same task, which z must explain.
+        """
+        z = self.encode(windows)
+        zz = z[:, None, :].expand(-1, s.shape[1], -1)
+        r_loss = (self.reward(s, a, zz) - r).pow(2).mean()
+        d_loss = (self.dynamics(s, a, zz) - s_next).pow(2).mean()
+        return {"reward": r_loss, "dynamics": d_loss, "total": r_loss + d_loss}

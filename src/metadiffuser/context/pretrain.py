@@ -1,0 +1,64 @@
+"""Joint training of E, R and P on training-task transitions (paper eq. 1)."""
+
+from __future__ import annotations
+
+import torch
+from tqdm.auto import tqdm
+
+from metadiffuser.config import ContextConfig
+from metadiffuser.context.models import ContextModel
+from metadiffuser.data.prepare import Ragged
+
+
+def split_transitions(tr: torch.Tensor, obs_dim: int, act_dim: int):
+    o, a = obs_dim, act_dim
+    return tr[..., :o], tr[..., o : o + a], tr[..., o + a], tr[..., o + a + 1 :]
+
+
+def pretrain_context(
+    cfg: ContextConfig,
+    windows: Ragged,
+    trans: Ragged,
+    obs_dim: int,
+    act_dim: int,
+    generator: torch.Generator,
+    device: torch.device,
+    writer=None,
+    progress: bool = True,
+) -> ContextModel:
+    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    bar = tqdm(range(cfg.steps), desc="pretrain context", disable=not progress, mininterval=1.0)
+    for step in bar:
+        tasks = torch.randint(0, windows.n_tasks, (cfg.batch_tasks,), generator=generator)
+        n_win = int(torch.randint(1, cfg.max_windows + 1, (1,), generator=generator))
+        w = windows.sample(tasks, n_win, generator).to(device)
+        s, a, r, s2 = split_transitions(trans.sample(tasks, cfg.targets_per_task, generator).to(device), obs_dim, act_dim)
+        losses = model.losses(w, s, a, r, s2)
+        opt.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        opt.step()
+        if step % 50 == 0 or step == cfg.steps - 1:
+            vals = {k: float(v.detach()) for k, v in losses.items()}
+            bar.set_postfix(reward=f"{vals['reward']:.4f}", dyn=f"{vals['dynamics']:.4f}")
+            if writer is not None:
+                for k, v in vals.items():
+                    writer.add_scalar(f"context/{k}_loss", v, step)
+    model.eval()
+    return model
+
+
+@torch.no_grad()
+def encode_task_windows(model: ContextModel, windows: torch.Tensor, n_windows: int, generator: torch.Generator, n_sets: int = 1) -> torch.Tensor:
+    """[n_sets, z_dim]: contexts of one task from its windows [M, h, D].
+
+    Each context aggregates `n_windows` windows drawn at random; with n_windows <= 0 or >= M
+    every context uses all M windows (and the n_sets contexts are identical).
+    """
+    M = len(windows)
+    if n_windows <= 0 or n_windows >= M:
+        idx = torch.arange(M).expand(n_sets, M)
+    else:
+        idx = torch.randint(0, M, (n_sets, n_windows), generator=generator)
+    dev = next(model.parameters()).device
+    return model.encode(windows[idx].to(dev))

@@ -1,0 +1,86 @@
+"""Guidance pieces that plug into a solver.
+
+* `cfg_combine`: classifier-free guidance, eps_u + omega * (eps_c - eps_u) (paper eq. 6).
+* `Guide`: anything with `gradient(x, z, k) -> dx`, the direction in which to move the plan
+  (ascent on the guide's objective). Guides add; the solver turns their sum into a shift of
+  the predicted noise, eps_hat - scale * sqrt(1 - alpha_bar_k) * dx (paper eq. 8).
+* `RewardGuide` ascends J = sum_t R(s_t, a_t, z); `DynamicsGuide` descends
+  zeta = sum_t ||s_{t+1} - P(s_t, a_t, z)||^2; `dual_guide` weighs them 1 : lambda.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import torch
+
+from metadiffuser.context.models import DynamicsModel, RewardModel
+
+
+def cfg_combine(out_cond: torch.Tensor, out_uncond: torch.Tensor, omega: float) -> torch.Tensor:
+    """omega = 1: conditional only; omega > 1: extrapolate away from the unconditional output."""
+    return out_uncond + omega * (out_cond - out_uncond)
+
+
+class Guide(Protocol):
+    def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor: ...
+
+
+def _split_plan(x: torch.Tensor, obs_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    return x[..., :obs_dim], x[..., obs_dim:]
+
+
+class RewardGuide:
+    """Raise the predicted return J(x) = sum_t R(s_t, a_t, z) of a normalised plan x[B, H, D]."""
+
+    def __init__(self, reward: RewardModel, obs_dim: int, weight: float = 1.0):
+        self.reward, self.obs_dim, self.weight = reward, obs_dim, weight
+
+    def objective(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        s, a = _split_plan(x, self.obs_dim)
+        zz = z[:, None, :].expand(-1, x.shape[1], -1)
+        return self.reward(s, a, zz).sum(dim=1)
+
+    def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
+        with torch.enable_grad():
+            x = x.detach().requires_grad_(True)
+            (g,) = torch.autograd.grad(self.objective(x, z).sum(), x)
+        return self.weight * g
+
+
+class DynamicsGuide:
+    """Lower the dynamics discrepancy zeta(x) = sum_t ||s_{t+1} - P(s_t, a_t, z)||^2."""
+
+    def __init__(self, dynamics: DynamicsModel, obs_dim: int, weight: float = 1.0):
+        self.dynamics, self.obs_dim, self.weight = dynamics, obs_dim, weight
+
+    def objective(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """zeta per plan, [B]."""
+        s, a = _split_plan(x, self.obs_dim)
+        zz = z[:, None, :].expand(-1, x.shape[1] - 1, -1)
+        pred = self.dynamics(s[:, :-1], a[:, :-1], zz)
+        return (s[:, 1:] - pred).pow(2).sum(dim=(1, 2))
+
+    def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
+        with torch.enable_grad():
+            x = x.detach().requires_grad_(True)
+            (g,) = torch.autograd.grad(self.objective(x, z).sum(), x)
+        return -self.weight * g
+
+
+class SumGuide:
+    """Several guides acting together: their directions add."""
+
+    def __init__(self, guides: list[Guide]):
+        self.guides = list(guides)
+
+    def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
+        return sum(g.gradient(x, z, k) for g in self.guides)
+
+
+def dual_guide(reward: RewardModel, dynamics: DynamicsModel, obs_dim: int, lam: float) -> Guide:
+    """The paper's dual guide: grad J - lambda * grad zeta."""
+    guides: list[Guide] = [RewardGuide(reward, obs_dim)]
+    if lam != 0:
+        guides.append(DynamicsGuide(dynamics, obs_dim, weight=lam))
+    return SumGuide(guides)

@@ -1,0 +1,93 @@
+"""Reverse-process solvers: DDPM (ancestral) and DDIM, with guides plugged in.
+
+`sample` runs one reverse chain. `denoise_fn(x, k)` gives the network output (already
+combined by classifier-free guidance); the solver converts it to (x0_hat, eps_hat), lets the
+guide shift eps_hat (paper eq. 8), and takes the step. The pinned entries (mask == 1) are
+written back after every step, never into the predicted noise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from metadiffuser.diffusion.guidance import Guide
+from metadiffuser.diffusion.process import GaussianDiffusion, pin
+
+SOLVERS = ("ddpm", "ddim")
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    solver: str = "ddpm"
+    sample_steps: int | None = None  # DDIM: number of steps (None = all K); DDPM always uses K
+    eta: float = 0.0  # DDIM stochasticity (0 = deterministic)
+    temperature: float = 1.0  # scale of the sampling noise (Decision Diffuser's hard-coded 0.5, made explicit)
+    clip_denoised: float | None = None  # clamp x0_hat to [-c, c] (normalised units)
+    guide_scale: float = 0.0
+    guide_on: str = "x0"  # evaluate the guide on the current x0 estimate ("x0") or on the noisy x_k ("xk")
+    t_stopgrad: int = 0  # no guidance for the last t_stopgrad diffusion steps (k < t_stopgrad)
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ValueError(f"unknown solver {self.solver!r}; choose from {SOLVERS}")
+        if self.guide_on not in ("x0", "xk"):
+            raise ValueError(f"guide_on must be 'x0' or 'xk', got {self.guide_on!r}")
+
+
+def timesteps(diffusion: GaussianDiffusion, opts: SolverOptions) -> list[int]:
+    """Descending diffusion indices the solver visits."""
+    K = diffusion.K
+    if opts.solver == "ddpm" or opts.sample_steps is None or opts.sample_steps >= K:
+        return list(range(K - 1, -1, -1))
+    if opts.sample_steps < 1:
+        raise ValueError(f"sample_steps must be >= 1, got {opts.sample_steps}")
+    ks = torch.linspace(K - 1, 0, opts.sample_steps).round().long().tolist()
+    return sorted(set(ks), reverse=True)
+
+
+def sample(
+    denoise_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    diffusion: GaussianDiffusion,
+    cond: torch.Tensor,
+    mask: torch.Tensor,
+    opts: SolverOptions,
+    guide: Guide | None = None,
+    z: torch.Tensor | None = None,
+    generator: torch.Generator | None = None,
+    x_init: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """x0 of shape cond.shape, pinned to `cond` where `mask` is 1."""
+    device = cond.device
+    x = x_init if x_init is not None else torch.randn(cond.shape, device=device, generator=generator)
+    x = pin(x, cond, mask)
+    ks = timesteps(diffusion, opts)
+    ab = diffusion.alpha_bar.to(device)
+    free = 1 - mask
+    for i, k in enumerate(ks):
+        kt = torch.full((x.shape[0],), k, device=device, dtype=torch.long)
+        x0, eps = diffusion.split(denoise_fn(x, kt), x, kt)
+        if guide is not None and opts.guide_scale != 0 and k >= opts.t_stopgrad:
+            target = pin(x0 if opts.guide_on == "x0" else x, cond, mask)
+            g = guide.gradient(target, z, kt) * free
+            eps = eps - opts.guide_scale * (1 - ab[k]).sqrt() * g
+            x0 = diffusion.x0_from_eps(x, kt, eps)
+        if opts.clip_denoised is not None:
+            x0 = x0.clamp(-opts.clip_denoised, opts.clip_denoised)
+            eps = diffusion.eps_from_x0(x, kt, x0)
+        x0 = pin(x0, cond, mask)
+        k_next = ks[i + 1] if i + 1 < len(ks) else -1
+        if k_next < 0:
+            return x0
+        noise = torch.randn(x.shape, device=device, generator=generator)
+        if opts.solver == "ddpm":
+            mean, var = diffusion.posterior(x0, x, kt)
+            x = mean + opts.temperature * var.sqrt() * noise
+        else:
+            ab_next = ab[k_next]
+            sigma = opts.eta * ((1 - ab_next) / (1 - ab[k]) * (1 - ab[k] / ab_next)).clamp(min=0).sqrt()
+            x = ab_next.sqrt() * x0 + (1 - ab_next - sigma**2).clamp(min=0).sqrt() * eps + opts.temperature * sigma * noise
+        x = pin(x, cond, mask)
+    return x

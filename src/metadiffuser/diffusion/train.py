@@ -1,0 +1,98 @@
+"""Training the context-conditioned noise model (paper eq. 5) with context dropout and EMA."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from tqdm.auto import tqdm
+
+from metadiffuser.config import DiffusionConfig
+from metadiffuser.data.prepare import Ragged
+from metadiffuser.diffusion.process import GaussianDiffusion
+from metadiffuser.nn.temporal_unet import TemporalUnet
+
+
+class EMA:
+    """Exponential moving average of a model's weights (the weights used for planning)."""
+
+    def __init__(self, model: torch.nn.Module, decay: float):
+        self.decay = decay
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        for e, p in zip(self.model.parameters(), model.parameters()):
+            e.mul_(self.decay).add_(p.detach(), alpha=1 - self.decay)
+        for e, b in zip(self.model.buffers(), model.buffers()):
+            e.copy_(b)
+
+    @torch.no_grad()
+    def copy_from(self, model: torch.nn.Module) -> None:
+        self.model.load_state_dict(model.state_dict())
+
+
+def first_state_mask(horizon: int, obs_dim: int, act_dim: int) -> torch.Tensor:
+    """[H, D] mask pinning s_0, the state the plan starts from."""
+    m = torch.zeros(horizon, obs_dim + act_dim)
+    m[0, :obs_dim] = 1
+    return m
+
+
+def loss_weights(horizon: int, obs_dim: int, act_dim: int, action_weight: float) -> torch.Tensor:
+    """[H, D] weights: 1 everywhere, `action_weight` on a_0 (the executed action)."""
+    w = torch.ones(horizon, obs_dim + act_dim)
+    w[0, obs_dim:] = action_weight
+    return w
+
+
+def build_unet(cfg: DiffusionConfig, obs_dim: int, act_dim: int, z_dim: int) -> TemporalUnet:
+    return TemporalUnet(cfg.horizon, obs_dim + act_dim, z_dim, dim=cfg.dim, dim_mults=tuple(cfg.dim_mults))
+
+
+def train_diffusion(
+    cfg: DiffusionConfig,
+    plans: Ragged,
+    z_bank: torch.Tensor,
+    obs_dim: int,
+    act_dim: int,
+    generator: torch.Generator,
+    device: torch.device,
+    writer=None,
+    progress: bool = True,
+) -> tuple[TemporalUnet, GaussianDiffusion]:
+    """Returns the EMA noise model. z_bank[n_tasks, n_bank, z_dim] holds contexts per train task."""
+    if not 0.0 <= cfg.beta <= 1.0:
+        raise ValueError(f"context dropout beta must be in [0, 1], got {cfg.beta}")
+    n_tasks, n_bank, z_dim = z_bank.shape
+    if n_tasks != plans.n_tasks:
+        raise ValueError(f"z bank has {n_tasks} tasks but the plan data has {plans.n_tasks}")
+    model = build_unet(cfg, obs_dim, act_dim, z_dim).to(device)
+    diffusion = GaussianDiffusion(cfg.n_steps, cfg.schedule, cfg.predict_epsilon)
+    ema = EMA(model, cfg.ema_decay)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    mask = first_state_mask(cfg.horizon, obs_dim, act_dim).to(device)
+    weights = loss_weights(cfg.horizon, obs_dim, act_dim, cfg.action_weight).to(device)
+    z_bank = z_bank.to(device)
+    bar = tqdm(range(cfg.steps), desc="train diffusion", disable=not progress, mininterval=1.0)
+    for step in bar:
+        tasks = torch.randint(0, n_tasks, (cfg.batch_size,), generator=generator)
+        x0 = plans.sample(tasks, 1, generator)[:, 0].to(device)
+        z = z_bank[tasks.to(device), torch.randint(0, n_bank, (cfg.batch_size,), generator=generator).to(device)]
+        keep = (torch.rand(cfg.batch_size, generator=generator) >= cfg.beta).float().to(device)
+        loss = diffusion.loss(model, x0, z, keep, mask, weights, generator=None)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step % cfg.ema_every == 0:
+            if step < cfg.ema_start:
+                ema.copy_from(model)
+            else:
+                ema.update(model)
+        if step % 50 == 0 or step == cfg.steps - 1:
+            bar.set_postfix(loss=f"{float(loss):.4f}")
+            if writer is not None:
+                writer.add_scalar("diffusion/loss", float(loss), step)
+    return ema.model, diffusion

@@ -1,0 +1,29 @@
+"""Task families, looked up by name: `get_family("point-robot")`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from metadiffuser.envs.base import Task, TaskFamily
+from metadiffuser.envs.point_robot import PointRobotEnv, PointRobotFamily
+
+_REGISTRY: dict[str, Callable[[], TaskFamily]] = {
+    "point-robot": lambda: PointRobotFamily("semicircle"),
+    "point-robot-square": lambda: PointRobotFamily("square"),
+}
+
+
+def available_families() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def get_family(name: str) -> TaskFamily:
+    """The task family registered under `name`; a clear error lists the known names."""
+    try:
+        factory = _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown env {name!r}; known: {', '.join(available_families())}") from None
+    return factory()
+
+
+__all__ = ["Task", "TaskFamily", "PointRobotEnv", "PointRobotFamily", "get_family", "available_families"]

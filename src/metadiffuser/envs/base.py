@@ -1,0 +1,100 @@
+"""The task-family abstraction shared by every benchmark.
+
+A *family* is a distribution over MDPs (tasks) that share state and action spaces. Each
+family fixes 40 tasks from a task seed and splits them into disjoint train and test sets,
+so that every stage of the pipeline sees the same tasks.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Task:
+    """One MDP of a family.
+
+    `params` is the ground-truth task parameter vector (e.g. the goal of Point-Robot). It is
+    what an oracle or a ground-truth context encoder may see; the learned method never does.
+    """
+
+    family: str
+    index: int
+    params: np.ndarray = field(repr=False)
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.params, dtype=np.float64).reshape(-1)
+        p.setflags(write=False)
+        object.__setattr__(self, "params", p)
+
+    def to_json(self) -> dict:
+        return {"family": self.family, "index": self.index, "params": self.params.tolist()}
+
+    def __eq__(self, other: object) -> bool:
+        return (
+            isinstance(other, Task)
+            and self.family == other.family
+            and self.index == other.index
+            and np.array_equal(self.params, other.params)
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.family, self.index, self.params.tobytes()))
+
+
+class TaskFamily(abc.ABC):
+    """A multi-task benchmark: tasks, their split, and an env factory."""
+
+    name: str
+    obs_dim: int
+    act_dim: int
+    episode_length: int
+    n_tasks: int = 40
+    n_test: int = 10
+    task_seed: int = 0
+
+    @abc.abstractmethod
+    def _sample_params(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw `n` task parameter vectors, shape [n, P]."""
+
+    @abc.abstractmethod
+    def make_env(self, task: Task) -> gym.Env:
+        """A fresh Gymnasium env for `task` (its own copy of any simulator state)."""
+
+    def sample_tasks(self, n: int, seed: int) -> list[Task]:
+        """`n` tasks drawn with `seed`; the same seed always gives the same tasks."""
+        if n <= 0:
+            raise ValueError(f"sample_tasks needs n >= 1, got {n}")
+        params = self._sample_params(n, np.random.default_rng(seed))
+        return [Task(self.name, i, p) for i, p in enumerate(params)]
+
+    def all_tasks(self) -> list[Task]:
+        return self.sample_tasks(self.n_tasks, self.task_seed)
+
+    def _split(self) -> tuple[list[Task], list[Task]]:
+        tasks = self.all_tasks()
+        order = np.random.default_rng(self.task_seed + 1).permutation(len(tasks))
+        test = sorted((tasks[i] for i in order[: self.n_test]), key=lambda t: t.index)
+        train = sorted((tasks[i] for i in order[self.n_test :]), key=lambda t: t.index)
+        return train, test
+
+    def train_tasks(self) -> list[Task]:
+        return self._split()[0]
+
+    def test_tasks(self) -> list[Task]:
+        return self._split()[1]
+
+    def describe(self) -> dict:
+        return {
+            "name": self.name,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "episode_length": self.episode_length,
+            "n_tasks": self.n_tasks,
+            "n_test": self.n_test,
+            "task_seed": self.task_seed,
+        }

@@ -1,0 +1,1 @@
+"""Meta-test evaluation: batched episodes, contexts from warm-start data, reports."""

@@ -1,0 +1,89 @@
+"""Result records and the Markdown/CSV tables made from them."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+RECORD_KEYS = ("env", "method", "warm_start", "seed", "mean_return", "std_return", "episodes", "oracle_return")
+
+
+def make_record(env: str, method: str, warm_start: str, seed: int, returns: np.ndarray, oracle: np.ndarray, **extra) -> dict:
+    r = np.asarray(returns, dtype=float).reshape(-1)
+    return {
+        "env": env,
+        "method": method,
+        "warm_start": warm_start,
+        "seed": int(seed),
+        "mean_return": float(r.mean()),
+        "std_return": float(r.std()),
+        "episodes": int(r.size),
+        "oracle_return": float(np.mean(oracle)),
+        **extra,
+    }
+
+
+def write_results(path: Path, records: list[dict]) -> None:
+    Path(path).write_text(json.dumps(records, indent=2))
+
+
+def read_results(path: Path) -> list[dict]:
+    recs = json.loads(Path(path).read_text())
+    for r in recs:
+        missing = set(RECORD_KEYS) - set(r)
+        if missing:
+            raise ValueError(f"{path}: a result record lacks {sorted(missing)}")
+    return recs
+
+
+def summarize(records: list[dict], label_keys: tuple[str, ...] = ("env", "method", "warm_start")) -> list[dict]:
+    """Group records by `label_keys`; the std is over every episode of every seed (pooled)."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        groups[tuple(r.get(k) for k in label_keys)].append(r)
+    rows = []
+    for key, recs in groups.items():
+        n = np.array([r["episodes"] for r in recs], dtype=float)
+        m = np.array([r["mean_return"] for r in recs])
+        s = np.array([r["std_return"] for r in recs])
+        mean = float((n * m).sum() / n.sum())
+        var = float((n * (s**2 + (m - mean) ** 2)).sum() / n.sum())
+        oracle = float(np.mean([r["oracle_return"] for r in recs]))
+        rows.append(
+            {
+                **dict(zip(label_keys, key)),
+                "seeds": len(recs),
+                "episodes": int(n.sum()),
+                "mean_return": mean,
+                "std_return": var**0.5,
+                "seed_std": float(m.std()),
+                "oracle_return": oracle,
+                "fraction_of_oracle": mean / oracle if oracle > 0 else oracle / mean if mean < 0 else float("nan"),
+            }
+        )
+    return rows
+
+
+def markdown_table(rows: list[dict], columns: list[str]) -> str:
+    def fmt(v):
+        return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+    out = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    out += ["| " + " | ".join(fmt(r.get(c, "")) for c in columns) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def csv_table(rows: list[dict], columns: list[str]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+SUMMARY_COLUMNS = ["env", "method", "warm_start", "seeds", "episodes", "mean_return", "std_return", "seed_std", "oracle_return", "fraction_of_oracle"]

@@ -1,0 +1,73 @@
+"""Batched meta-test episodes: every episode of every test task advances with one policy call."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from metadiffuser.context.models import ContextModel
+from metadiffuser.context.pretrain import encode_task_windows
+from metadiffuser.data.episodes import TaskDataset
+from metadiffuser.data.normalizer import TrajectoryNormalizers
+from metadiffuser.data.prepare import normalize_transitions
+from metadiffuser.data.windows import context_windows
+from metadiffuser.envs.base import Task, TaskFamily
+
+# (observations of the active envs [n, obs_dim], their env indices [n]) -> actions [n, act_dim]
+BatchPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def run_episodes(
+    family: TaskFamily, tasks: list[Task], policy: BatchPolicy, episodes_per_task: int, seed: int, desc: str | None = None
+) -> np.ndarray:
+    """Returns [n_tasks, episodes_per_task]. Env j = (task j // E, episode j % E), reset with seed + j."""
+    E = episodes_per_task
+    envs = [family.make_env(tasks[j // E]) for j in range(len(tasks) * E)]
+    obs = np.stack([env.reset(seed=seed + j)[0] for j, env in enumerate(envs)]).astype(np.float32)
+    returns = np.zeros(len(envs))
+    active = np.arange(len(envs))
+    bar = tqdm(total=family.episode_length, desc=desc, disable=desc is None, leave=False, mininterval=1.0)
+    while len(active):
+        actions = policy(obs[active], active)
+        still = []
+        for a, j in zip(actions, active):
+            o, r, term, trunc, _ = envs[j].step(a)
+            obs[j] = o
+            returns[j] += r
+            if not (term or trunc):
+                still.append(j)
+        active = np.asarray(still, dtype=int)
+        bar.update(1)
+    bar.close()
+    for env in envs:
+        env.close()
+    return returns.reshape(len(tasks), E)
+
+
+def oracle_policy(family: TaskFamily, tasks: list[Task], episodes_per_task: int) -> BatchPolicy:
+    params = np.stack([tasks[j // episodes_per_task].params for j in range(len(tasks) * episodes_per_task)])
+
+    def act(obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        return family.expert_action(obs, params[idx])
+
+    return act
+
+
+def infer_contexts(
+    model: ContextModel,
+    warm: list[TaskDataset],
+    norms: TrajectoryNormalizers,
+    n_windows: int,
+    obs_dim: int,
+    act_dim: int,
+    generator: torch.Generator,
+) -> torch.Tensor:
+    """[n_tasks, z_dim]: each test task's z from its warm-start data (no weight is updated)."""
+    zs = []
+    for ds in warm:
+        w = torch.from_numpy(normalize_transitions(context_windows(ds.episodes, model.h), norms, obs_dim, act_dim))
+        zs.append(encode_task_windows(model, w, n_windows, generator, n_sets=1)[0])
+    return torch.stack(zs)

@@ -1,0 +1,287 @@
+"""The pipeline stages, each reading and writing one run directory.
+
+    <out>/config.json                      the full config of the run
+    <out>/data/                            Minari datasets + index.json (collect)
+    <out>/seed_<s>/context.safetensors     E, R, P + normalisers (pretrain), .json metadata beside
+    <out>/seed_<s>/diffusion.safetensors   EMA noise model (train)
+    <out>/tb/                              TensorBoard logs
+    <out>/results.json, report.md, results.csv   (evaluate)
+
+A stage whose output exists and was made with the same config is skipped, so an interrupted
+`run` resumes at the first unfinished stage; `force=True` redoes it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from metadiffuser.checkpoint import CheckpointError, load_checkpoint, load_module, module_tensors, save_checkpoint
+from metadiffuser.config import Config, config_from_json
+from metadiffuser.context.models import ContextModel
+from metadiffuser.context.pretrain import encode_task_windows, pretrain_context
+from metadiffuser.data.collect import behaviour_policies, calibrate_medium, collect_task
+from metadiffuser.data.episodes import QUALITIES, DatasetError
+from metadiffuser.data.normalizer import TrajectoryNormalizers
+from metadiffuser.data.policies import ExpertPolicy, RandomPolicy
+from metadiffuser.data.prepare import context_arrays, fit_normalizers, plan_arrays
+from metadiffuser.data.storage import load_datasets, read_index, save_collection
+from metadiffuser.diffusion.process import GaussianDiffusion
+from metadiffuser.diffusion.train import build_unet, train_diffusion
+from metadiffuser.envs import get_family
+from metadiffuser.evaluation.report import SUMMARY_COLUMNS, csv_table, make_record, markdown_table, summarize, write_results
+from metadiffuser.evaluation.rollout import infer_contexts, oracle_policy, run_episodes
+from metadiffuser.planning.planner import Planner
+from metadiffuser.runtime import resolve_device, seed_everything, set_threads, tb_writer
+
+CONTEXT_SECTIONS = ("data", "context")
+DIFFUSION_SECTIONS = ("data", "context", "diffusion")
+
+
+class RunDir:
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.json"
+
+    @property
+    def data(self) -> Path:
+        return self.root / "data"
+
+    def seed_dir(self, seed: int) -> Path:
+        return self.root / f"seed_{seed}"
+
+    def context_ckpt(self, seed: int) -> Path:
+        return self.seed_dir(seed) / "context.safetensors"
+
+    def diffusion_ckpt(self, seed: int) -> Path:
+        return self.seed_dir(seed) / "diffusion.safetensors"
+
+    def tb(self, name: str) -> Path:
+        return self.root / "tb" / name
+
+    def results(self, tag: str = "") -> tuple[Path, Path, Path]:
+        suffix = f"-{tag}" if tag else ""
+        return self.root / f"results{suffix}.json", self.root / f"report{suffix}.md", self.root / f"results{suffix}.csv"
+
+
+def save_config(run: RunDir, cfg: Config) -> None:
+    run.root.mkdir(parents=True, exist_ok=True)
+    tmp = run.config.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(cfg.to_json(), indent=2))
+    tmp.replace(run.config)
+
+
+def load_config(run: RunDir) -> Config:
+    if not run.config.exists():
+        raise FileNotFoundError(f"no config.json in {run.root}: start the run with `metadiffuser run` or `metadiffuser collect`")
+    return config_from_json(json.loads(run.config.read_text()))
+
+
+def method_name(cfg: Config) -> str:
+    """beta = 1 never shows the model a context: that is the paper's UDiffuser."""
+    return "udiffuser" if cfg.diffusion.beta >= 1.0 else "metadiffuser"
+
+
+# --------------------------------------------------------------------------- collect
+def collect(cfg: Config, run: RunDir, force: bool = False, log=print) -> None:
+    family = get_family(cfg.env)
+    settings = {"family": family.describe(), "data": asdict(cfg.data)}
+    index = read_index(run.data)
+    if index is not None and index.get("settings") == settings and not force:
+        log(f"[collect] datasets in {run.data} match the config; skipping")
+        return
+    train, test = family.train_tasks(), family.test_tasks()
+    expert, rnd = ExpertPolicy(family.expert_action), RandomPolicy(family.act_dim)
+    p_medium, calib = calibrate_medium(family, train, expert, rnd, seed=cfg.data.seed, target=cfg.data.medium_target)
+    policies = behaviour_policies(family, cfg.data.expert_noise, p_medium)
+    datasets = []
+    t0 = time.time()
+    jobs = [(t, q, cfg.data.episodes_per_task) for t in train for q in QUALITIES] + [
+        (t, q, cfg.data.warm_start_episodes) for t in test for q in QUALITIES
+    ]
+    for task, q, n in tqdm(jobs, desc="collect", mininterval=1.0):
+        datasets.append(collect_task(family, task, q, policies[q], n, seed=cfg.data.seed + 100 * task.index + QUALITIES.index(q)))
+    save_collection(run.data, family, datasets, settings, extra={"calibration": calib})
+    by_q = {q: np.mean([d.mean_return for d in datasets if d.quality == q]) for q in QUALITIES}
+    log(f"[collect] {len(datasets)} datasets in {time.time() - t0:.1f}s; mean return " + ", ".join(f"{q} {v:.2f}" for q, v in by_q.items()))
+
+
+# --------------------------------------------------------------------------- pretrain
+def _train_data(cfg: Config, run: RunDir):
+    family = get_family(cfg.env)
+    tasks = family.train_tasks()
+    qualities = list(dict.fromkeys(("expert", *cfg.context.train_qualities)))
+    by_q = {q: load_datasets(run.data, family, tasks, q) for q in qualities}
+    return family, tasks, by_q
+
+
+def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+    ckpt = run.context_ckpt(seed)
+    h = cfg.section_hash(*CONTEXT_SECTIONS)
+    if ckpt.exists() and not force:
+        try:
+            load_checkpoint(ckpt, "context", h)
+            log(f"[pretrain] {ckpt} matches the config; skipping")
+            return
+        except CheckpointError:
+            pass
+    family, tasks, by_q = _train_data(cfg, run)
+    norms = fit_normalizers([ds for q in by_q for ds in by_q[q]])
+    groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))]
+    windows, trans = context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
+    gen = seed_everything(seed)
+    device = resolve_device(cfg.device)
+    writer = tb_writer(run.tb(f"seed_{seed}/context"))
+    t0 = time.time()
+    model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress)
+    writer.close()
+    meta = {
+        "kind": "context",
+        "config_hash": h,
+        "env": cfg.env,
+        "seed": seed,
+        "obs_dim": family.obs_dim,
+        "act_dim": family.act_dim,
+        "context": asdict(cfg.context),
+        "train_seconds": time.time() - t0,
+    }
+    save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
+    log(f"[pretrain] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+
+
+def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device) -> tuple[ContextModel, TrajectoryNormalizers]:
+    tensors, meta = load_checkpoint(run.context_ckpt(seed), "context", cfg.section_hash(*CONTEXT_SECTIONS))
+    c = cfg.context
+    model = ContextModel(meta["obs_dim"], meta["act_dim"], c.h, c.z_dim, c.enc_hidden, c.model_hidden)
+    load_module(model, tensors, "model")
+    return model.to(device).eval(), TrajectoryNormalizers.from_state_dict(tensors)
+
+
+# --------------------------------------------------------------------------- train
+def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+    ckpt = run.diffusion_ckpt(seed)
+    h = cfg.section_hash(*DIFFUSION_SECTIONS)
+    if ckpt.exists() and not force:
+        try:
+            load_checkpoint(ckpt, "diffusion", h)
+            log(f"[train] {ckpt} matches the config; skipping")
+            return
+        except CheckpointError:
+            pass
+    device = resolve_device(cfg.device)
+    context, norms = load_context(cfg, run, seed, device)
+    family, tasks, by_q = _train_data(cfg, run)
+    plans = plan_arrays(by_q["expert"], norms, cfg.diffusion.horizon, family.obs_dim)
+    groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))]
+    windows, _ = context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
+    gen = seed_everything(seed + 1)
+    bank = []
+    for i in range(windows.n_tasks):
+        w = windows.flat[windows.offsets[i] : windows.offsets[i] + windows.counts[i]]
+        bank.append(encode_task_windows(context, w, cfg.diffusion.z_windows, gen, n_sets=cfg.diffusion.z_bank).cpu())
+    z_bank = torch.stack(bank)
+    writer = tb_writer(run.tb(f"seed_{seed}/diffusion"))
+    t0 = time.time()
+    model, _ = train_diffusion(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress)
+    writer.close()
+    meta = {
+        "kind": "diffusion",
+        "config_hash": h,
+        "env": cfg.env,
+        "seed": seed,
+        "obs_dim": family.obs_dim,
+        "act_dim": family.act_dim,
+        "z_dim": cfg.context.z_dim,
+        "diffusion": asdict(cfg.diffusion),
+        "train_seconds": time.time() - t0,
+    }
+    save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
+    log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+
+
+def load_planner(cfg: Config, run: RunDir, seed: int, device: torch.device) -> Planner:
+    context, norms = load_context(cfg, run, seed, device)
+    tensors, meta = load_checkpoint(run.diffusion_ckpt(seed), "diffusion", cfg.section_hash(*DIFFUSION_SECTIONS))
+    model = build_unet(cfg.diffusion, meta["obs_dim"], meta["act_dim"], meta["z_dim"])
+    load_module(model, tensors, "ema")
+    model = model.to(device).eval()
+    d = cfg.diffusion
+    diffusion = GaussianDiffusion(d.n_steps, d.schedule, d.predict_epsilon)
+    return Planner(model, diffusion, norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"], conditional=method_name(cfg) == "metadiffuser")
+
+
+# --------------------------------------------------------------------------- evaluate
+def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:
+    family = get_family(cfg.env)
+    test = family.test_tasks()
+    device = resolve_device(cfg.device)
+    E = cfg.eval.episodes_per_task
+    oracle = run_episodes(family, test, oracle_policy(family, test, E), E, seed=0)
+    method = method_name(cfg)
+    records = []
+    warm = {q: load_datasets(run.data, family, test, q) for q in cfg.eval.warm_starts}
+    for seed in cfg.seeds:
+        planner = load_planner(cfg, run, seed, device)
+        gen = seed_everything(10_000 + seed)
+        for q in cfg.eval.warm_starts:
+            z = infer_contexts(planner.context, warm[q], planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
+            z_env = z.repeat_interleave(E, dim=0)
+            timer = {"calls": 0, "seconds": 0.0}
+
+            def policy(obs, idx, z_env=z_env, timer=timer):
+                t0 = time.perf_counter()
+                a = planner.act(obs, z_env[torch.as_tensor(idx)], gen)
+                timer["seconds"] += time.perf_counter() - t0
+                timer["calls"] += 1
+                return a
+
+            rets = run_episodes(family, test, policy, E, seed=1000 * seed, desc=f"eval seed {seed} {q}" if progress else None)
+            ms = 1000 * timer["seconds"] / max(timer["calls"], 1)
+            rec = make_record(cfg.env, method, q, seed, rets, oracle, ms_per_step=ms, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner))
+            records.append(rec)
+            log(f"[evaluate] seed {seed} {q:>6}: {rec['mean_return']:.3f} +- {rec['std_return']:.3f} (oracle {rec['oracle_return']:.3f}), {ms:.1f} ms/step")
+    write_report(cfg, run, records, tag)
+    return records
+
+
+def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -> str:
+    rpath, mpath, cpath = run.results(tag)
+    write_results(rpath, records)
+    rows = summarize(records)
+    table = markdown_table(rows, SUMMARY_COLUMNS)
+    cpath.write_text(csv_table(rows, SUMMARY_COLUMNS))
+    ms = np.mean([r["ms_per_step"] for r in records])
+    text = (
+        f"# MetaDiffuser results: {cfg.env}{' (' + tag + ')' if tag else ''}\n\n"
+        f"Preset `{cfg.preset}`, seeds {list(cfg.seeds)}, {cfg.eval.episodes_per_task} episodes per test task "
+        f"and seed, {len(get_family(cfg.env).test_tasks())} test tasks. Mean and std over tasks, episodes and seeds.\n\n"
+        f"{table}\n\nPlanner: {cfg.planner.solver}, {ms:.1f} ms per env step (all test episodes in one batch).\n\n"
+        f"Config: `config.json` in this folder; per-record planner settings in `{rpath.name}`.\n"
+    )
+    mpath.write_text(text)
+    return table
+
+
+def run_all(cfg: Config, out: Path, force: bool = False, log=print, progress: bool = True) -> list[dict]:
+    run = RunDir(out)
+    set_threads(cfg.threads)
+    save_config(run, cfg)
+    collect(cfg, run, force=force, log=log)
+    for seed in cfg.seeds:
+        pretrain(cfg, run, seed, force=force, log=log, progress=progress)
+        train(cfg, run, seed, force=force, log=log, progress=progress)
+    return evaluate(cfg, run, log=log, progress=progress)
+
+
+def check_data(run: RunDir) -> None:
+    if read_index(run.data) is None:
+        raise DatasetError(f"no datasets in {run.data}; run `metadiffuser collect --out {run.root}` first")

@@ -1,0 +1,5 @@
+"""Receding-horizon control with the diffusion planner."""
+
+from metadiffuser.planning.planner import Planner
+
+__all__ = ["Planner"]

@@ -1,0 +1,96 @@
+"""Receding-horizon planning with the conditional diffusion model (paper section 4.3).
+
+One call plans for N parallel episodes at once: the current states are pinned as s_0, C
+candidate plans per episode are denoised with classifier-free guidance (conditional and
+unconditional passes batched into one forward) and the dual guide, and the first action of
+each episode's best candidate (highest predicted return J) is returned.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from metadiffuser.config import PlannerConfig
+from metadiffuser.context.models import ContextModel
+from metadiffuser.data.normalizer import TrajectoryNormalizers
+from metadiffuser.diffusion.guidance import Guide, RewardGuide, cfg_combine, dual_guide
+from metadiffuser.diffusion.process import GaussianDiffusion
+from metadiffuser.diffusion.solvers import SolverOptions, sample
+from metadiffuser.diffusion.train import first_state_mask
+from metadiffuser.nn.temporal_unet import TemporalUnet
+
+
+def solver_options(cfg: PlannerConfig) -> SolverOptions:
+    return SolverOptions(
+        solver=cfg.solver,
+        sample_steps=cfg.sample_steps,
+        temperature=cfg.temperature,
+        clip_denoised=cfg.clip_denoised,
+        guide_scale=cfg.guide_scale,
+        guide_on=cfg.guide_on,
+        t_stopgrad=cfg.t_stopgrad,
+    )
+
+
+class Planner:
+    def __init__(
+        self,
+        model: TemporalUnet,
+        diffusion: GaussianDiffusion,
+        norms: TrajectoryNormalizers,
+        context: ContextModel,
+        cfg: PlannerConfig,
+        obs_dim: int,
+        act_dim: int,
+        conditional: bool = True,
+    ):
+        self.model, self.diffusion, self.norms, self.context, self.cfg = model, diffusion, norms, context, cfg
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.conditional = conditional
+        self.opts = solver_options(cfg)
+        self.device = next(model.parameters()).device
+        self.mask = first_state_mask(model.horizon, obs_dim, act_dim).to(self.device)
+        self.scorer = RewardGuide(context.reward, obs_dim)
+        self.guide: Guide | None = dual_guide(context.reward, context.dynamics, obs_dim, cfg.lam) if cfg.guide_scale != 0 else None
+
+    def denoiser(self, z: torch.Tensor):
+        """x, k -> network output, with classifier-free guidance folded in."""
+        omega = self.cfg.omega
+
+        def fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+            if not self.conditional:
+                return self.model(x, k, None)
+            if omega == 1.0:
+                return self.model(x, k, z)
+            B = x.shape[0]
+            keep = torch.cat([torch.ones(B, device=x.device), torch.zeros(B, device=x.device)])
+            out = self.model(torch.cat([x, x]), torch.cat([k, k]), torch.cat([z, z]), keep)
+            return cfg_combine(out[:B], out[B:], omega)
+
+        return fn
+
+    @torch.no_grad()
+    def plan(self, obs: np.ndarray, z: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised plans [N, C, H, D] and their predicted returns [N, C]."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise ValueError(f"planner expects observations [N, {self.obs_dim}], got {obs.shape}")
+        if z.shape[0] != obs.shape[0]:
+            raise ValueError(f"got {obs.shape[0]} observations but {z.shape[0]} contexts")
+        N, C = obs.shape[0], self.cfg.n_candidates
+        H, D = self.model.horizon, self.obs_dim + self.act_dim
+        s0 = torch.from_numpy(self.norms.obs.normalize(obs)).to(self.device)
+        cond = torch.zeros(N * C, H, D, device=self.device)
+        cond[:, 0, : self.obs_dim] = s0.repeat_interleave(C, dim=0)
+        zz = z.to(self.device).repeat_interleave(C, dim=0)
+        x = sample(self.denoiser(zz), self.diffusion, cond, self.mask, self.opts, self.guide, zz, generator)
+        scores = self.scorer.objective(x, zz)
+        return x.reshape(N, C, H, D), scores.reshape(N, C)
+
+    def act(self, obs: np.ndarray, z: torch.Tensor, generator: torch.Generator | None = None) -> np.ndarray:
+        """[N, act_dim] actions in the env's units: the first action of each best plan."""
+        plans, scores = self.plan(obs, z, generator)
+        best = scores.argmax(dim=1)
+        a0 = plans[torch.arange(plans.shape[0]), best, 0, self.obs_dim :]
+        return np.clip(self.norms.act.unnormalize(a0.cpu().numpy()), -1.0, 1.0)
