@@ -92,7 +92,7 @@ def train_diffusion(
             else:
                 ema.update(model)
         if step % 50 == 0 or step == cfg.steps - 1:
-            bar.set_postfix(loss=f"{float(loss):.4f}")
+            bar.set_postfix(loss=f"{loss.item():.4f}")
             if writer is not None:
-                writer.add_scalar("diffusion/loss", float(loss), step)
+                writer.add_scalar("diffusion/loss", loss.item(), step)
     return ema.model, diffusion

@@ -52,7 +52,9 @@ class Planner:
         self.device = next(model.parameters()).device
         self.mask = first_state_mask(model.horizon, obs_dim, act_dim).to(self.device)
         self.scorer = RewardGuide(context.reward, obs_dim)
-        self.guide: Guide | None = dual_guide(context.reward, context.dynamics, obs_dim, cfg.lam) if cfg.guide_scale != 0 else None
+        # Without a context (UDiffuser) nothing task-specific may steer the plan: no guide, no scoring.
+        use_guide = conditional and cfg.guide_scale != 0
+        self.guide: Guide | None = dual_guide(context.reward, context.dynamics, obs_dim, cfg.lam) if use_guide else None
 
     def denoiser(self, z: torch.Tensor):
         """x, k -> network output, with classifier-free guidance folded in."""
@@ -85,7 +87,7 @@ class Planner:
         cond[:, 0, : self.obs_dim] = s0.repeat_interleave(C, dim=0)
         zz = z.to(self.device).repeat_interleave(C, dim=0)
         x = sample(self.denoiser(zz), self.diffusion, cond, self.mask, self.opts, self.guide, zz, generator)
-        scores = self.scorer.objective(x, zz)
+        scores = self.scorer.objective(x, zz) if self.conditional else torch.zeros(x.shape[0], device=x.device)
         return x.reshape(N, C, H, D), scores.reshape(N, C)
 
     def act(self, obs: np.ndarray, z: torch.Tensor, generator: torch.Generator | None = None) -> np.ndarray:

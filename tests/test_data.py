@@ -1,0 +1,91 @@
+"""Normalisers, window sampling, datasets on disk and their validation."""
+
+import numpy as np
+import pytest
+import torch
+
+from metadiffuser.data.collect import rollout
+from metadiffuser.data.episodes import DatasetError, Episode, TaskDataset
+from metadiffuser.data.normalizer import Normalizer
+from metadiffuser.data.policies import ExpertPolicy, RandomPolicy
+from metadiffuser.data.prepare import Ragged
+from metadiffuser.data.storage import dataset_id, load_task_dataset, save_collection
+from metadiffuser.data.windows import context_windows, plan_windows
+from metadiffuser.envs import get_family
+
+
+def test_normalizer_roundtrip_and_zero_std():
+    x = np.random.default_rng(0).normal(3.0, 2.0, size=(1000, 3))
+    x[:, 2] = 5.0  # a constant dimension
+    n = Normalizer.fit(x)
+    y = n.normalize(x)
+    assert np.allclose(y[:, :2].mean(0), 0, atol=1e-5) and np.allclose(y[:, :2].std(0), 1, atol=1e-4)
+    assert np.all(np.isfinite(y)) and np.allclose(y[:, 2], 0)
+    assert np.allclose(n.unnormalize(y), x, atol=1e-4)
+    t = torch.from_numpy(x).float()
+    assert torch.allclose(n.unnormalize(n.normalize(t)), t, atol=1e-4)
+    with pytest.raises(ValueError, match="NaN"):
+        Normalizer(np.array([np.nan]), np.array([1.0]))
+
+
+def _episode(T, offset=0.0):
+    obs = np.arange((T + 1) * 2, dtype=np.float32).reshape(T + 1, 2) + offset
+    return Episode(obs, -obs[:-1] * 0.5, np.arange(T, dtype=np.float32), np.zeros(T, bool), np.eye(1, T, T - 1, dtype=bool)[0])
+
+
+def test_plan_windows_stay_inside_episodes():
+    eps = [_episode(6), _episode(3, offset=1000)]
+    w = plan_windows(eps, 4)
+    assert w.shape == (3 + 0, 4, 4)  # 6-4+1 windows from the first, none from the 3-step episode
+    assert np.array_equal(w[1, :, :2], eps[0].observations[1:5])
+    assert np.array_equal(w[1, :, 2:], eps[0].actions[1:5])
+    with pytest.raises(ValueError, match="at least 8 steps"):
+        plan_windows(eps, 8)
+
+
+def test_context_windows_are_consecutive_transitions():
+    ep = _episode(5)
+    w = context_windows([ep], 2)
+    assert w.shape == (4, 2, 2 + 2 + 1 + 2)
+    s, a, r, s2 = w[..., :2], w[..., 2:4], w[..., 4], w[..., 5:]
+    assert np.array_equal(s2[:, 0], s[:, 1])  # s' of one row is s of the next
+    assert np.array_equal(r[2], ep.rewards[2:4]) and np.array_equal(a[0], ep.actions[:2])
+
+
+def test_ragged_sampling_picks_rows_of_the_right_task():
+    r = Ragged.from_list([np.zeros((3, 2)), np.ones((5, 2)), np.full((1, 2), 2.0)])
+    s = r.sample(torch.tensor([2, 0, 1, 1]), 50, torch.Generator().manual_seed(0))
+    assert s.shape == (4, 50, 2)
+    assert torch.equal(s[:, :, 0].mean(1), torch.tensor([2.0, 0.0, 1.0, 1.0], dtype=s.dtype))
+
+
+def test_minari_roundtrip_and_validation(tmp_path):
+    fam = get_family("point-robot")
+    tasks = fam.train_tasks()[:2]
+    dss = [TaskDataset(t, "expert", rollout(fam, t, ExpertPolicy(fam.expert_action), 3, seed=1)) for t in tasks]
+    dss += [TaskDataset(t, "random", rollout(fam, t, RandomPolicy(2), 2, seed=2)) for t in tasks]
+    save_collection(tmp_path, fam, dss, {"x": 1})
+    back = load_task_dataset(tmp_path, fam, tasks[1], "expert")
+    assert len(back.episodes) == 3
+    assert np.allclose(back.episodes[0].observations, dss[1].episodes[0].observations)
+    assert back.mean_return == pytest.approx(dss[1].mean_return, rel=1e-5)
+    # the files are a standard Minari dataset
+    import minari
+
+    m = minari.MinariDataset(str(tmp_path / dataset_id(fam.name, tasks[0].index, "random") / "data"))
+    assert m.total_episodes == 2 and m.total_steps == 40
+    with pytest.raises(DatasetError, match="no data for task"):
+        load_task_dataset(tmp_path, fam, fam.test_tasks()[0], "expert")
+    with pytest.raises(DatasetError, match="collect"):
+        load_task_dataset(tmp_path / "nowhere", fam, tasks[0], "expert")
+    with pytest.raises(DatasetError, match="unknown data quality"):
+        load_task_dataset(tmp_path, fam, tasks[0], "great")
+
+
+def test_validation_names_the_problem():
+    ep = _episode(4)
+    ep.rewards[1] = np.nan
+    with pytest.raises(DatasetError, match="rewards contains 1 NaN"):
+        ep.validate(2, 2)
+    with pytest.raises(DatasetError, match=r"observations has shape \(5, 2\), expected \(5, 3\)"):
+        _episode(4).validate(3, 2)

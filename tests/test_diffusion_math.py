@@ -1,0 +1,96 @@
+"""The diffusion maths against closed forms."""
+
+import math
+
+import pytest
+import torch
+
+from metadiffuser.diffusion.process import GaussianDiffusion, pin
+from metadiffuser.diffusion.schedule import cosine_alpha_bar, cosine_betas, linear_betas, make_betas
+from metadiffuser.diffusion.solvers import SolverOptions, sample, timesteps
+
+
+def test_cosine_schedule_matches_closed_form():
+    K = 20
+    ab = torch.cumprod(1 - cosine_betas(K), 0)
+    s = 0.008
+    f = lambda t: math.cos((t / K + s) / (1 + s) * math.pi / 2) ** 2  # noqa: E731
+    for k in range(K - 1):  # the last beta is clipped at 0.999
+        assert ab[k].item() == pytest.approx(f(k + 1) / f(0), rel=1e-9)
+    assert cosine_alpha_bar(torch.tensor(0.0)).item() == pytest.approx(1.0)
+
+
+def test_linear_schedule_endpoints_and_errors():
+    b = linear_betas(1000)
+    assert b[0].item() == pytest.approx(1e-4) and b[-1].item() == pytest.approx(2e-2)
+    with pytest.raises(ValueError, match="unknown noise schedule"):
+        make_betas("quadratic", 10)
+    with pytest.raises(ValueError, match=">= 1"):
+        make_betas("cosine", 0)
+
+
+def test_q_sample_moments():
+    d = GaussianDiffusion(10)
+    x0 = torch.full((200_000, 1, 1), 2.0)
+    k = torch.full((200_000,), 4, dtype=torch.long)
+    xk = d.q_sample(x0, k, torch.randn(x0.shape, generator=torch.Generator().manual_seed(0)))
+    ab = d.alpha_bar[4].item()
+    assert xk.mean().item() == pytest.approx(2.0 * math.sqrt(ab), abs=0.01)
+    assert xk.var().item() == pytest.approx(1 - ab, rel=0.02)
+
+
+def test_posterior_matches_bayes_rule():
+    """q(x_{k-1} | x_k, x_0) from the product of the two Gaussians, computed by hand."""
+    d = GaussianDiffusion(8, "linear")
+    x0, xk = torch.tensor([[[0.7]]]), torch.tensor([[[-0.3]]])
+    for k in range(1, 8):
+        kt = torch.tensor([k])
+        ab_prev = d.alpha_bar[k - 1].item()
+        a, b = d.alphas[k].item(), d.betas[k].item()
+        # prior x_{k-1} ~ N(sqrt(ab_prev) x0, 1 - ab_prev); likelihood x_k | x_{k-1} ~ N(sqrt(a) x_{k-1}, b)
+        prec = 1 / (1 - ab_prev) + a / b
+        mean = (math.sqrt(ab_prev) * 0.7 / (1 - ab_prev) + math.sqrt(a) * -0.3 / b) / prec
+        m, v = d.posterior(x0, xk, kt)
+        assert m.item() == pytest.approx(mean, rel=1e-4)
+        assert v.item() == pytest.approx(1 / prec, rel=1e-4)
+    m0, v0 = d.posterior(x0, xk, torch.tensor([0]))
+    assert m0.item() == pytest.approx(0.7, abs=1e-6) and v0.item() == pytest.approx(0.0, abs=1e-12)
+
+
+def test_eps_and_x0_conversions_invert_q_sample():
+    d = GaussianDiffusion(20)
+    g = torch.Generator().manual_seed(1)
+    x0, eps = torch.randn(5, 4, 3, generator=g), torch.randn(5, 4, 3, generator=g)
+    k = torch.tensor([0, 3, 7, 12, 19])
+    xk = d.q_sample(x0, k, eps)
+    assert torch.allclose(d.x0_from_eps(xk, k, eps), x0, atol=1e-4)
+    assert torch.allclose(d.eps_from_x0(xk, k, x0), eps, atol=1e-3)
+    for pe in (False, True):
+        dd = GaussianDiffusion(20, predict_epsilon=pe)
+        out = eps if pe else x0
+        x0h, epsh = dd.split(out, xk, k)
+        assert torch.allclose(x0h, x0, atol=1e-4) and torch.allclose(epsh, eps, atol=1e-3)
+
+
+def test_ddim_timesteps():
+    d = GaussianDiffusion(20)
+    assert timesteps(d, SolverOptions("ddpm")) == list(range(19, -1, -1))
+    ks = timesteps(d, SolverOptions("ddim", sample_steps=10))
+    assert len(ks) == 10 and ks[0] == 19 and ks[-1] == 0 and ks == sorted(ks, reverse=True)
+
+
+@pytest.mark.parametrize("solver", ["ddpm", "ddim"])
+def test_perfect_denoiser_recovers_the_data_point(solver):
+    """With a model that always predicts the true x0, both solvers must return it."""
+    target = torch.tensor([[[1.0, -2.0], [0.5, 0.25]]])
+    d = GaussianDiffusion(10)
+    out = sample(lambda x, k: target.expand_as(x), d, torch.zeros(3, 2, 2), torch.zeros(2, 2), SolverOptions(solver, sample_steps=5))
+    assert torch.allclose(out, target.expand(3, 2, 2), atol=1e-5)
+
+
+def test_pin_overwrites_only_masked_entries():
+    x, v = torch.zeros(2, 3, 2), torch.ones(2, 3, 2)
+    m = torch.zeros(3, 2)
+    m[0, 0] = 1
+    y = pin(x, v, m)
+    assert y[:, 0, 0].eq(1).all() and y.sum() == 2

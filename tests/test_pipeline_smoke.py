@@ -1,0 +1,38 @@
+"""The whole pipeline through the CLI with `--preset quick`."""
+
+import json
+import time
+
+from metadiffuser.cli import main
+from metadiffuser.evaluation.report import RECORD_KEYS
+
+
+def test_quick_pipeline_end_to_end(tmp_path, capsys):
+    out = tmp_path / "run"
+    t0 = time.time()
+    assert main(["run", "--preset", "quick", "--out", str(out), "--quiet"]) == 0
+    assert time.time() - t0 < 120
+    for f in ("config.json", "results.json", "report.md", "results.csv", "seed_0/context.safetensors", "seed_0/diffusion.safetensors", "seed_0/diffusion.json", "data/index.json"):
+        assert (out / f).exists(), f
+    assert any((out / "tb").rglob("events.out.tfevents*"))
+    records = json.loads((out / "results.json").read_text())
+    assert {r["warm_start"] for r in records} == {"expert", "medium", "random"}
+    for r in records:
+        assert set(RECORD_KEYS) <= set(r) and r["method"] == "metadiffuser" and r["episodes"] == 10
+    assert "| point-robot | metadiffuser | expert |" in capsys.readouterr().out
+
+    # a second run resumes: every stage is found and skipped
+    assert main(["run", "--out", str(out), "--quiet"]) == 0
+    log = capsys.readouterr().out
+    assert "[collect] datasets" in log and "skipping" in log and "[train] " in log
+
+    # stage subcommands read the run's config; planner flags go to a tagged report
+    assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "lam0", "--planner.lam", "0"]) == 0
+    assert (out / "results-lam0.json").exists()
+
+
+def test_cli_errors_are_clear(tmp_path, capsys):
+    assert main(["pretrain", "--out", str(tmp_path / "empty"), "--preset", "quick"]) == 2
+    assert "collect" in capsys.readouterr().err
+    assert main(["train"]) == 2
+    assert main(["fly"]) == 2
