@@ -47,3 +47,14 @@ def test_oracle_and_random_returns():
     assert expert == pytest.approx(-3.84, abs=0.1)  # the optimal controller of this variant
     rnd = np.mean([rollout(fam, t, RandomPolicy(2), 2, 0)[0].episode_return for t in tasks[:50]])
     assert rnd < -15
+
+
+def test_collected_episodes_obey_the_dynamics_from_the_first_step():
+    fam = get_family("point-robot")
+    task = fam.train_tasks()[3]
+    for policy in (ExpertPolicy(fam.expert_action, noise_std=0.3), RandomPolicy(2)):
+        for ep in rollout(fam, task, policy, 3, seed=5):
+            assert np.array_equal(ep.observations[0], [0.0, 0.0])
+            step = ep.observations[1:] - ep.observations[:-1]
+            assert np.allclose(step, 0.1 * np.clip(ep.actions, -1, 1), atol=1e-6)
+            assert np.allclose(ep.rewards, -np.linalg.norm(ep.observations[1:] - task.params, axis=1), atol=1e-5)

@@ -25,8 +25,10 @@ from metadiffuser.config import PRESETS, Config, make_config
 STAGES = ("run", "collect", "pretrain", "train", "evaluate")
 
 
-def _base_config(run: pipeline.RunDir, env: str | None, preset: str | None) -> Config:
-    if run.config.exists() and env is None and preset is None:
+def _base_config(run: pipeline.RunDir | None, env: str | None, preset: str | None, config: Path | None) -> Config:
+    if config is not None:
+        return pipeline.load_config(pipeline.RunDir(config.parent if config.suffix == ".json" else config))
+    if run is not None and run.config.exists() and env is None and preset is None:
         return pipeline.load_config(run)
     return make_config(env or "point-robot", preset or "cpu")
 
@@ -47,12 +49,13 @@ def stage_main(stage: str, argv: list[str]) -> int:
     pre.add_argument("--force", action="store_true", help="redo stages whose outputs already exist")
     pre.add_argument("--tag", default="", help="evaluate: write results-<tag>.json instead of results.json")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
+    pre.add_argument("--config", type=Path, default=None, help="start from this config.json (or run directory) instead of a preset")
     known, rest = pre.parse_known_args(argv)
     if known.out is None and stage != "run":
         print(f"metadiffuser {stage}: --out DIR (the run directory) is required", file=sys.stderr)
         return 2
     run = pipeline.RunDir(known.out) if known.out else None
-    base = _base_config(run, known.env, known.preset) if run else make_config(known.env or "point-robot", known.preset or "cpu")
+    base = _base_config(run, known.env, known.preset, known.config)
     if "--help" in rest or "-h" in rest:
         print(__doc__)
     cfg = _parse_config(base, rest, f"metadiffuser {stage}")

@@ -184,10 +184,16 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))]
     windows, _ = context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
     gen = seed_everything(seed + 1)
+    n_q = len(cfg.context.train_qualities)
+    per_q = -(-cfg.diffusion.z_bank // n_q)
     bank = []
-    for i in range(windows.n_tasks):
-        w = windows.flat[windows.offsets[i] : windows.offsets[i] + windows.counts[i]]
-        bank.append(encode_task_windows(context, w, cfg.diffusion.z_windows, gen, n_sets=cfg.diffusion.z_bank).cpu())
+    for i in range(len(tasks)):
+        zs = []
+        for q in range(n_q):  # contexts from each quality alone, as the test tasks' warm-start data will be
+            g = i * n_q + q
+            w = windows.flat[windows.offsets[g] : windows.offsets[g] + windows.counts[g]]
+            zs.append(encode_task_windows(context, w, cfg.diffusion.z_windows, gen, n_sets=per_q).cpu())
+        bank.append(torch.cat(zs)[: cfg.diffusion.z_bank])
     z_bank = torch.stack(bank)
     writer = tb_writer(run.tb(f"seed_{seed}/diffusion"))
     t0 = time.time()

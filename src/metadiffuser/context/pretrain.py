@@ -28,11 +28,13 @@ def pretrain_context(
 ) -> ContextModel:
     model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
     bar = tqdm(range(cfg.steps), desc="pretrain context", disable=not progress, mininterval=1.0)
     for step in bar:
-        tasks = torch.randint(0, windows.n_tasks, (cfg.batch_tasks,), generator=generator)
+        tasks = torch.randint(0, trans.n_tasks, (cfg.batch_tasks,), generator=generator)
+        quality = torch.randint(0, n_q, (cfg.batch_tasks,), generator=generator)
         n_win = int(torch.randint(1, cfg.max_windows + 1, (1,), generator=generator))
-        w = windows.sample(tasks, n_win, generator).to(device)
+        w = windows.sample(tasks * n_q + quality, n_win, generator).to(device)
         s, a, r, s2 = split_transitions(trans.sample(tasks, cfg.targets_per_task, generator).to(device), obs_dim, act_dim)
         losses = model.losses(w, s, a, r, s2)
         opt.zero_grad(set_to_none=True)

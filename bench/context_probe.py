@@ -1,0 +1,61 @@
+"""How much task information does the learned context carry?
+
+Fits a ridge regression from z to the ground-truth task parameters on the training tasks
+(z from their expert data) and reports the error of that probe on the test tasks for each
+warm-start quality. Usage: python bench/context_probe.py RUN_DIR [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metadiffuser import pipeline
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.envs import get_family
+from metadiffuser.evaluation.rollout import infer_contexts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--windows", type=int, default=None)
+    args = ap.parse_args()
+    run = pipeline.RunDir(args.run)
+    cfg = pipeline.load_config(run)
+    fam = get_family(cfg.env)
+    model, norms = pipeline.load_context(cfg, run, args.seed, torch.device("cpu"))
+    n_win = cfg.eval.context_windows if args.windows is None else args.windows
+    g = torch.Generator().manual_seed(0)
+
+    def zs(tasks, q):
+        return infer_contexts(model, load_datasets(run.data, fam, tasks, q), norms, n_win, fam.obs_dim, fam.act_dim, g).numpy()
+
+    train, test = fam.train_tasks(), fam.test_tasks()
+    Z = zs(train, "expert")
+    Y = np.stack([t.params for t in train])
+    Zb = np.concatenate([Z, np.ones((len(Z), 1))], 1)
+    W = np.linalg.solve(Zb.T @ Zb + 1e-3 * np.eye(Zb.shape[1]), Zb.T @ Y)
+    Yt = np.stack([t.params for t in test])
+
+    def bias(M):
+        return np.concatenate([M, np.ones((len(M), 1))], 1)
+
+    def fit(M):
+        return np.linalg.solve(bias(M).T @ bias(M) + 1e-3 * np.eye(M.shape[1] + 1), bias(M).T @ Y)
+
+    print(f"probe fit on train-task expert z: train rmse {np.sqrt(((Zb @ W - Y) ** 2).mean()):.4f}")
+    for q in cfg.eval.warm_starts:
+        Zt = zs(test, q)
+        err = np.linalg.norm(bias(Zt) @ W - Yt, axis=1)
+        Wq = fit(zs(train, q))  # the same quality on the train tasks: is the information there at all?
+        err_q = np.linalg.norm(bias(Zt) @ Wq - Yt, axis=1)
+        print(f"test {q:>6}: param error {err.mean():.4f} (expert-fit probe), {err_q.mean():.4f} (probe fit on {q} z)")
+
+
+if __name__ == "__main__":
+    main()
