@@ -36,3 +36,12 @@ def test_cli_errors_are_clear(tmp_path, capsys):
     assert "collect" in capsys.readouterr().err
     assert main(["train"]) == 2
     assert main(["fly"]) == 2
+
+
+def test_an_existing_run_is_not_overwritten_by_another_config(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["collect", "--preset", "quick", "--out", str(out)]) == 0
+    before = (out / "config.json").read_text()
+    assert main(["collect", "--out", str(out), "--data.expert-noise", "0.05"]) == 2
+    assert "another config" in capsys.readouterr().err
+    assert (out / "config.json").read_text() == before

@@ -66,16 +66,23 @@ def stage_main(stage: str, argv: list[str]) -> int:
         print(pipeline.write_report(cfg, run, records))
         print(f"\nrun directory: {run.root}")
         return 0
+    from metadiffuser.runtime import set_threads
+
+    set_threads(cfg.threads)
     if stage == "collect":
-        pipeline.save_config(run, cfg)
+        pipeline.save_config(run, cfg, force=known.force)
         pipeline.collect(cfg, run, force=known.force)
     elif stage in ("pretrain", "train"):
         pipeline.check_data(run)
-        pipeline.save_config(run, cfg)
+        pipeline.save_config(run, cfg, force=known.force)
         fn = pipeline.pretrain if stage == "pretrain" else pipeline.train
         for seed in cfg.seeds:
             fn(cfg, run, seed, force=known.force, progress=progress)
     elif stage == "evaluate":
+        stored = pipeline.load_config(run).to_json() if run.config.exists() else None
+        if not known.tag and stored is not None and any(stored[k] != v for k, v in cfg.to_json().items() if k not in pipeline.RUNTIME_KEYS):
+            print("metadiffuser evaluate: these settings differ from the run's config.json; give --tag NAME so results.json is kept", file=sys.stderr)
+            return 2
         records = pipeline.evaluate(cfg, run, tag=known.tag, progress=progress)
         print(pipeline.write_report(cfg, run, records, known.tag))
     return 0
@@ -112,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             return stage_main(cmd, rest)
         if cmd == "report":
             return report_main(rest)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError) as e:  # DatasetError, CheckpointError are ValueErrors
         print(f"metadiffuser {cmd}: error: {e}", file=sys.stderr)
         return 2
     print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report',))}", file=sys.stderr)

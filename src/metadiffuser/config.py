@@ -68,6 +68,7 @@ class PlannerConfig:
     lam: float = 0.5  # lambda, weight of the dynamics guide relative to the reward guide
     t_stopgrad: int = 2
     guide_on: Literal["x0", "xk"] = "x0"
+    guide_space: Literal["eps", "x0"] = "eps"  # eps: paper eq. 8; x0: shift the x0 estimate directly
     n_candidates: int = 4  # plans per step; the one with the highest predicted return is executed
     temperature: float = 1.0
     clip_denoised: float | None = 5.0

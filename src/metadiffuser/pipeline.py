@@ -41,6 +41,7 @@ from metadiffuser.planning.planner import Planner
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads, tb_writer
 
 CONTEXT_SECTIONS = ("data", "context")
+RUNTIME_KEYS = ("seeds", "threads", "device")  # may change between invocations of one run
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
 
 
@@ -73,7 +74,28 @@ class RunDir:
         return self.root / f"results{suffix}.json", self.root / f"report{suffix}.md", self.root / f"results{suffix}.csv"
 
 
-def save_config(run: RunDir, cfg: Config) -> None:
+def _done(ckpt: Path, kind: str, config_hash: str, force: bool) -> bool:
+    """True if `ckpt` exists and was made with this config; a checkpoint of another config is
+    never silently overwritten (the run directory's config guard normally stops that earlier)."""
+    if force or not ckpt.exists():
+        return False
+    try:
+        load_checkpoint(ckpt, kind, config_hash)
+        return True
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}. Use another --out, or --force to replace it") from None
+
+
+def save_config(run: RunDir, cfg: Config, force: bool = False) -> None:
+    """Write config.json; refuses to replace the config of an existing run with a different one."""
+    if run.config.exists() and not force:
+        a, b = load_config(run).to_json(), cfg.to_json()
+        diff = [k for k in a if a[k] != b[k] and k not in RUNTIME_KEYS]
+        if diff:
+            raise ValueError(
+                f"{run.root} already holds a run with another config (differs in: {', '.join(diff)}); "
+                "use a new --out, `evaluate --tag` for planner settings, or --force to overwrite"
+            )
     run.root.mkdir(parents=True, exist_ok=True)
     tmp = run.config.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(cfg.to_json(), indent=2))
@@ -127,13 +149,9 @@ def _train_data(cfg: Config, run: RunDir):
 def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     ckpt = run.context_ckpt(seed)
     h = cfg.section_hash(*CONTEXT_SECTIONS)
-    if ckpt.exists() and not force:
-        try:
-            load_checkpoint(ckpt, "context", h)
-            log(f"[pretrain] {ckpt} matches the config; skipping")
-            return
-        except CheckpointError:
-            pass
+    if _done(ckpt, "context", h, force):
+        log(f"[pretrain] {ckpt} matches the config; skipping")
+        return
     family, tasks, by_q = _train_data(cfg, run)
     norms = fit_normalizers([ds for q in by_q for ds in by_q[q]])
     groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))]
@@ -170,13 +188,9 @@ def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device) -> t
 def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     ckpt = run.diffusion_ckpt(seed)
     h = cfg.section_hash(*DIFFUSION_SECTIONS)
-    if ckpt.exists() and not force:
-        try:
-            load_checkpoint(ckpt, "diffusion", h)
-            log(f"[train] {ckpt} matches the config; skipping")
-            return
-        except CheckpointError:
-            pass
+    if _done(ckpt, "diffusion", h, force):
+        log(f"[train] {ckpt} matches the config; skipping")
+        return
     device = resolve_device(cfg.device)
     context, norms = load_context(cfg, run, seed, device)
     family, tasks, by_q = _train_data(cfg, run)
@@ -280,7 +294,7 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
 def run_all(cfg: Config, out: Path, force: bool = False, log=print, progress: bool = True) -> list[dict]:
     run = RunDir(out)
     set_threads(cfg.threads)
-    save_config(run, cfg)
+    save_config(run, cfg, force=force)
     collect(cfg, run, force=force, log=log)
     for seed in cfg.seeds:
         pretrain(cfg, run, seed, force=force, log=log, progress=progress)

@@ -29,10 +29,15 @@ class SolverOptions:
     guide_scale: float = 0.0
     guide_on: str = "x0"  # evaluate the guide on the current x0 estimate ("x0") or on the noisy x_k ("xk")
     t_stopgrad: int = 0  # no guidance for the last t_stopgrad diffusion steps (k < t_stopgrad)
+    # "eps": paper eq. 8, eps_hat -= scale * sqrt(1 - alpha_bar_k) * g (x0 moves by scale * (1 - ab)/sqrt(ab) * g,
+    # which vanishes in the last steps); "x0": x0_hat += scale * g at every guided step
+    guide_space: str = "eps"
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose from {SOLVERS}")
+        if self.guide_space not in ("eps", "x0"):
+            raise ValueError(f"guide_space must be 'eps' or 'x0', got {self.guide_space!r}")
         if self.guide_on not in ("x0", "xk"):
             raise ValueError(f"guide_on must be 'x0' or 'xk', got {self.guide_on!r}")
 
@@ -72,8 +77,12 @@ def sample(
         if guide is not None and opts.guide_scale != 0 and k >= opts.t_stopgrad:
             target = pin(x0 if opts.guide_on == "x0" else x, cond, mask)
             g = guide.gradient(target, z, kt) * free
-            eps = eps - opts.guide_scale * (1 - ab[k]).sqrt() * g
-            x0 = diffusion.x0_from_eps(x, kt, eps)
+            if opts.guide_space == "eps":
+                eps = eps - opts.guide_scale * (1 - ab[k]).sqrt() * g
+                x0 = diffusion.x0_from_eps(x, kt, eps)
+            else:
+                x0 = x0 + opts.guide_scale * g
+                eps = diffusion.eps_from_x0(x, kt, x0)
         if opts.clip_denoised is not None:
             x0 = x0.clamp(-opts.clip_denoised, opts.clip_denoised)
             eps = diffusion.eps_from_x0(x, kt, x0)

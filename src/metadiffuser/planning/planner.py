@@ -30,6 +30,7 @@ def solver_options(cfg: PlannerConfig) -> SolverOptions:
         guide_scale=cfg.guide_scale,
         guide_on=cfg.guide_on,
         t_stopgrad=cfg.t_stopgrad,
+        guide_space=cfg.guide_space,
     )
 
 
