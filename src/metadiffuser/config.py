@@ -21,6 +21,7 @@ class DataConfig:
     episodes_per_task: int = 50  # expert training episodes per train task
     warm_start_episodes: int = 5  # episodes per test task and quality (only used to infer z)
     expert_noise: float = 0.3  # std of Gaussian noise on the expert's training-data actions
+    expert_random_prob: float = 0.0  # chance per step that the expert's training data takes a uniform action
     medium_target: float = 0.5  # medium return sits this far from random to expert
     seed: int = 12345  # collection seed (independent of the training seed)
 

@@ -124,7 +124,7 @@ def collect(cfg: Config, run: RunDir, force: bool = False, log=print) -> None:
     train, test = family.train_tasks(), family.test_tasks()
     expert, rnd = ExpertPolicy(family.expert_action), RandomPolicy(family.act_dim)
     p_medium, calib = calibrate_medium(family, train, expert, rnd, seed=cfg.data.seed, target=cfg.data.medium_target)
-    policies = behaviour_policies(family, cfg.data.expert_noise, p_medium)
+    policies = behaviour_policies(family, cfg.data.expert_noise, p_medium, cfg.data.expert_random_prob)
     datasets = []
     t0 = time.time()
     jobs = [(t, q, cfg.data.episodes_per_task) for t in train for q in QUALITIES] + [
