@@ -89,3 +89,17 @@ def test_validation_names_the_problem():
         ep.validate(2, 2)
     with pytest.raises(DatasetError, match=r"observations has shape \(5, 2\), expected \(5, 3\)"):
         _episode(4).validate(3, 2)
+
+
+def test_mixture_policy_mixes_at_the_given_rate():
+    from metadiffuser.data.policies import MixturePolicy
+
+    fam = get_family("point-robot")
+    task = fam.train_tasks()[0]
+    pol = MixturePolicy(ExpertPolicy(fam.expert_action), RandomPolicy(2), 0.25)
+    obs = np.zeros((4000, 2))
+    a = pol(obs, task, np.random.default_rng(0))
+    is_expert = np.all(np.isclose(a, fam.expert_action(obs, task.params)), axis=1)
+    assert abs((~is_expert).mean() - 0.25) < 0.03
+    with pytest.raises(ValueError, match="probability"):
+        MixturePolicy(pol, pol, 1.5)

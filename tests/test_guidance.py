@@ -54,8 +54,8 @@ class _ToyReward(torch.nn.Module):
         return -(a - 0.8).pow(2).sum(-1)
 
 
-@pytest.mark.parametrize("predict_epsilon", [False, True])
-def test_guided_sampling_raises_return_and_keeps_pinned_state(predict_epsilon):
+@pytest.mark.parametrize("predict_epsilon,space", [(False, "eps"), (True, "eps"), (False, "x0"), (True, "x0")])
+def test_guided_sampling_raises_return_and_keeps_pinned_state(predict_epsilon, space):
     d = GaussianDiffusion(20, predict_epsilon=predict_epsilon)
     guide = RewardGuide(_ToyReward(), OBS)
     cond = torch.zeros(64, 4, OBS + ACT)
@@ -68,9 +68,10 @@ def test_guided_sampling_raises_return_and_keeps_pinned_state(predict_epsilon):
 
     z = torch.zeros(64, Z)
     outs = {}
-    for scale in (0.0, 2.0):
+    strong = 2.0 if space == "eps" else 0.2  # x0-space steps are not damped by (1 - alpha_bar)
+    for scale in (0.0, strong):
         g = torch.Generator().manual_seed(0)
-        x = sample(model, d, cond, mask, SolverOptions("ddpm", guide_scale=scale, t_stopgrad=0), guide, z, g)
+        x = sample(model, d, cond, mask, SolverOptions("ddpm", guide_scale=scale, t_stopgrad=0, guide_space=space), guide, z, g)
         assert torch.equal(x[:, 0, :OBS], cond[:, 0, :OBS])  # state pinned exactly
         outs[scale] = guide.objective(x, z).mean().item()
-    assert outs[2.0] > outs[0.0] + 0.1
+    assert outs[strong] > outs[0.0] + 0.1

@@ -1,0 +1,81 @@
+"""Turn per-task datasets into the normalised arrays the trainers sample from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from metadiffuser.data.episodes import TaskDataset
+from metadiffuser.data.normalizer import TrajectoryNormalizers
+from metadiffuser.data.windows import context_windows, plan_windows, transitions
+
+
+def fit_normalizers(datasets: list[TaskDataset]) -> TrajectoryNormalizers:
+    """Statistics of the given (training-task) datasets only: test data never leaks in."""
+    eps = [e for ds in datasets for e in ds.episodes]
+    return TrajectoryNormalizers.fit(
+        np.concatenate([e.observations for e in eps]), np.concatenate([e.actions for e in eps]), np.concatenate([e.rewards for e in eps])
+    )
+
+
+def normalize_transitions(tr: np.ndarray, norms: TrajectoryNormalizers, obs_dim: int, act_dim: int) -> np.ndarray:
+    """Rows (s, a, r, s') -> normalised rows, any leading shape."""
+    o, a = obs_dim, act_dim
+    s = norms.obs.normalize(tr[..., :o])
+    act = norms.act.normalize(tr[..., o : o + a])
+    r = norms.rew.normalize(tr[..., o + a : o + a + 1])
+    s2 = norms.obs.normalize(tr[..., o + a + 1 :])
+    return np.concatenate([s, act, r, s2], axis=-1).astype(np.float32)
+
+
+def normalize_plans(x: np.ndarray, norms: TrajectoryNormalizers, obs_dim: int) -> np.ndarray:
+    return np.concatenate([norms.obs.normalize(x[..., :obs_dim]), norms.act.normalize(x[..., obs_dim:])], axis=-1).astype(np.float32)
+
+
+@dataclass
+class Ragged:
+    """Per-task arrays stored flat, with offsets, so a batch over tasks is one gather."""
+
+    flat: torch.Tensor
+    offsets: torch.Tensor
+    counts: torch.Tensor
+
+    @classmethod
+    def from_list(cls, arrays: list[np.ndarray]) -> "Ragged":
+        counts = torch.tensor([len(a) for a in arrays])
+        if (counts == 0).any():
+            raise ValueError("a task has no samples of the required length")
+        offsets = torch.cat([torch.zeros(1, dtype=torch.long), counts.cumsum(0)[:-1]])
+        return cls(torch.from_numpy(np.concatenate(arrays)), offsets, counts)
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.counts)
+
+    def sample(self, tasks: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """[len(tasks), n, ...]: n random rows of each listed task."""
+        u = torch.rand(len(tasks), n, generator=generator)
+        idx = self.offsets[tasks][:, None] + (u * self.counts[tasks][:, None]).long()
+        return self.flat[idx]
+
+
+def context_arrays(datasets_per_task: list[list[TaskDataset]], norms, h: int, obs_dim: int, act_dim: int) -> tuple[Ragged, Ragged]:
+    """(windows, transitions) of the given qualities of each task.
+
+    Windows are grouped per (task, quality), group index task * Q + q, so that a context can be
+    drawn from one quality alone, as at meta-test time where all warm-start data of a task is of
+    one quality. Transitions (the targets z must explain) are pooled per task.
+    """
+    wins, trs = [], []
+    for group in datasets_per_task:
+        for ds in group:
+            wins.append(normalize_transitions(context_windows(ds.episodes, h), norms, obs_dim, act_dim))
+        eps = [e for ds in group for e in ds.episodes]
+        trs.append(normalize_transitions(np.concatenate([transitions(e) for e in eps]), norms, obs_dim, act_dim))
+    return Ragged.from_list(wins), Ragged.from_list(trs)
+
+
+def plan_arrays(datasets: list[TaskDataset], norms, horizon: int, obs_dim: int) -> Ragged:
+    return Ragged.from_list([normalize_plans(plan_windows(ds.episodes, horizon), norms, obs_dim) for ds in datasets])

@@ -1,0 +1,54 @@
+"""Slicing episodes into the two kinds of windows the method trains on.
+
+* plan windows, length H: rows [s_t, a_t] that the diffusion model generates;
+* context windows, length h: rows (s_t, a_t, r_t, s_{t+1}) that the encoder reads.
+
+Windows never cross an episode boundary; episodes shorter than the window are skipped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from metadiffuser.data.episodes import Episode
+
+
+def _starts(T: int, length: int) -> range:
+    return range(0, T - length + 1)
+
+
+def plan_windows(episodes: list[Episode], horizon: int) -> np.ndarray:
+    """[M, H, obs_dim + act_dim]: every length-H slice of [s_t, a_t] inside an episode."""
+    if horizon < 1:
+        raise ValueError(f"planning horizon must be >= 1, got {horizon}")
+    out = []
+    for ep in episodes:
+        rows = np.concatenate([ep.observations[:-1], ep.actions], axis=1)
+        out.extend(rows[t : t + horizon] for t in _starts(len(ep), horizon))
+    if not out:
+        raise ValueError(f"no episode is at least {horizon} steps long: cannot cut plan windows of H={horizon}")
+    return np.stack(out).astype(np.float32)
+
+
+def transitions(ep: Episode) -> np.ndarray:
+    """[T, 2*obs_dim + act_dim + 1]: rows (s, a, r, s')."""
+    return np.concatenate([ep.observations[:-1], ep.actions, ep.rewards[:, None], ep.observations[1:]], axis=1).astype(np.float32)
+
+
+def context_windows(episodes: list[Episode], h: int) -> np.ndarray:
+    """[M, h, 2*obs_dim + act_dim + 1]: every length-h slice of transitions inside an episode."""
+    if h < 1:
+        raise ValueError(f"context length h must be >= 1, got {h}")
+    out = []
+    for ep in episodes:
+        tr = transitions(ep)
+        out.extend(tr[t : t + h] for t in _starts(len(ep), h))
+    if not out:
+        raise ValueError(f"no episode is at least {h} steps long: cannot cut context windows of h={h}")
+    return np.stack(out)
+
+
+def sample_window_sets(windows: np.ndarray, n_sets: int, n_windows: int, rng: np.random.Generator) -> np.ndarray:
+    """[n_sets, n_windows, h, D]: random groups of windows (with replacement) to aggregate into z."""
+    idx = rng.integers(0, len(windows), size=(n_sets, n_windows))
+    return windows[idx]
