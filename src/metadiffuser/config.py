@@ -20,7 +20,7 @@ PRESETS = ("quick", "cpu", "paper")
 class DataConfig:
     episodes_per_task: int = 50  # expert training episodes per train task
     warm_start_episodes: int = 5  # episodes per test task and quality (only used to infer z)
-    expert_noise: float = 0.3  # std of Gaussian noise on the expert's training-data actions
+    expert_noise: float = 0.0  # std of Gaussian noise on the expert's training-data actions
     expert_random_prob: float = 0.0  # chance per step that the expert's training data takes a uniform action
     medium_target: float = 0.5  # medium return sits this far from random to expert
     seed: int = 12345  # collection seed (independent of the training seed)
@@ -31,13 +31,15 @@ class ContextConfig:
     h: int = 4  # transitions per context window
     z_dim: int = 64
     enc_hidden: int = 128
-    model_hidden: int = 256
-    train_qualities: tuple[str, ...] = ("expert",)  # training-task data the context model learns from
-    max_windows: int = 8  # windows aggregated into one z during pretraining (1..max drawn per batch)
+    model_hidden: int = 128
+    # training-task data the context model learns from; the paper's Table 8 "mixed" setting, which
+    # also makes z robust to medium / random warm-start data at meta-test time
+    train_qualities: tuple[str, ...] = ("expert", "medium", "random")
+    max_windows: int = 32  # windows aggregated into one z during pretraining (1..max drawn per batch)
     targets_per_task: int = 16  # transitions each z must explain
     batch_tasks: int = 64
-    steps: int = 3000
-    lr: float = 2e-4
+    steps: int = 8000
+    lr: float = 1e-3  # the paper's 2e-4 is for its 1000 epochs; the cpu budget needs faster steps
 
 
 @dataclass(frozen=True)
@@ -51,8 +53,8 @@ class DiffusionConfig:
     dim_mults: tuple[int, ...] = (1, 2)
     action_weight: float = 10.0  # loss weight of the first action (the one executed)
     batch_size: int = 128
-    steps: int = 6000
-    lr: float = 2e-4
+    steps: int = 12000
+    lr: float = 1e-3
     ema_decay: float = 0.995
     ema_every: int = 10
     ema_start: int = 500
@@ -121,7 +123,7 @@ def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
         cfg = _replace(
             cfg,
             data=_replace(cfg.data, episodes_per_task=4, warm_start_episodes=2),
-            context=_replace(cfg.context, steps=60, batch_tasks=16, enc_hidden=32, model_hidden=32),
+            context=_replace(cfg.context, steps=60, batch_tasks=16, enc_hidden=32, model_hidden=32, max_windows=4),
             diffusion=_replace(cfg.diffusion, steps=60, batch_size=32, dim=8, n_steps=5, z_bank=4, ema_start=10, ema_every=5),
             planner=_replace(cfg.planner, n_candidates=2, t_stopgrad=1),
             eval=_replace(cfg.eval, episodes_per_task=1, context_windows=4),
@@ -130,8 +132,8 @@ def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
         cfg = _replace(
             cfg,
             data=_replace(cfg.data, episodes_per_task=200),
-            context=_replace(cfg.context, steps=100_000, batch_tasks=64),
-            diffusion=_replace(cfg.diffusion, n_steps=100, steps=1_000_000, batch_size=32, dim_mults=(1, 2, 4), ema_start=2000),
+            context=_replace(cfg.context, steps=100_000, batch_tasks=64, lr=2e-4, model_hidden=256),
+            diffusion=_replace(cfg.diffusion, n_steps=100, steps=1_000_000, batch_size=32, lr=2e-4, ema_start=2000),
             planner=_replace(cfg.planner, n_candidates=64),
             eval=_replace(cfg.eval, episodes_per_task=5),
         )
