@@ -133,7 +133,7 @@ def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
             cfg,
             data=_replace(cfg.data, episodes_per_task=200),
             context=_replace(cfg.context, steps=100_000, batch_tasks=64, lr=2e-4, model_hidden=256),
-            diffusion=_replace(cfg.diffusion, n_steps=100, steps=1_000_000, batch_size=32, lr=2e-4, ema_start=2000),
+            diffusion=_replace(cfg.diffusion, n_steps=100, steps=1_000_000, batch_size=32, lr=2e-4, dim_mults=(1, 2, 4), ema_start=2000),
             planner=_replace(cfg.planner, n_candidates=64),
             eval=_replace(cfg.eval, episodes_per_task=5),
         )
