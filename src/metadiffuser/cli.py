@@ -12,7 +12,6 @@ reads its `config.json`; flags given then are applied on top of it.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path

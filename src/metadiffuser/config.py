@@ -148,10 +148,9 @@ def config_from_json(d: dict) -> Config:
         unknown = set(data) - set(fields)
         if unknown:
             raise ValueError(f"unknown config key(s) for {cls.__name__}: {', '.join(sorted(unknown))}")
+        sub = {"data": DataConfig, "context": ContextConfig, "diffusion": DiffusionConfig, "planner": PlannerConfig, "eval": EvalConfig}
         kw = {}
         for name, value in data.items():
-            f = fields[name]
-            sub = {"data": DataConfig, "context": ContextConfig, "diffusion": DiffusionConfig, "planner": PlannerConfig, "eval": EvalConfig}
             if cls is Config and name in sub:
                 kw[name] = build(sub[name], value)
             elif isinstance(value, list):

@@ -146,6 +146,13 @@ def _train_data(cfg: Config, run: RunDir):
     return family, tasks, by_q
 
 
+def _context_data(cfg: Config, family, by_q: dict, norms: TrajectoryNormalizers):
+    """Context windows (grouped per task and quality) and target transitions of the train tasks."""
+    n_tasks = len(by_q["expert"])
+    groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(n_tasks)]
+    return context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
+
+
 def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     ckpt = run.context_ckpt(seed)
     h = cfg.section_hash(*CONTEXT_SECTIONS)
@@ -154,8 +161,7 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
         return
     family, tasks, by_q = _train_data(cfg, run)
     norms = fit_normalizers([ds for q in by_q for ds in by_q[q]])
-    groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))]
-    windows, trans = context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
+    windows, trans = _context_data(cfg, family, by_q, norms)
     gen = seed_everything(seed)
     device = resolve_device(cfg.device)
     writer = tb_writer(run.tb(f"seed_{seed}/context"))
@@ -195,8 +201,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     context, norms = load_context(cfg, run, seed, device)
     family, tasks, by_q = _train_data(cfg, run)
     plans = plan_arrays(by_q["expert"], norms, cfg.diffusion.horizon, family.obs_dim)
-    groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))]
-    windows, _ = context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
+    windows, _ = _context_data(cfg, family, by_q, norms)
     gen = seed_everything(seed + 1)
     n_q = len(cfg.context.train_qualities)
     per_q = -(-cfg.diffusion.z_bank // n_q)
