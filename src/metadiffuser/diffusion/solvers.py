@@ -53,6 +53,14 @@ def timesteps(diffusion: GaussianDiffusion, opts: SolverOptions) -> list[int]:
     return sorted(set(ks), reverse=True)
 
 
+def _randn(shape: torch.Size, device: torch.device, generator: torch.Generator | None) -> torch.Tensor:
+    """Standard normal noise from `generator` (drawn on its device, then moved), so a CPU-seeded
+    generator also drives sampling on a GPU."""
+    if generator is None or generator.device == device:
+        return torch.randn(shape, device=device, generator=generator)
+    return torch.randn(shape, device=generator.device, generator=generator).to(device)
+
+
 def sample(
     denoise_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     diffusion: GaussianDiffusion,
@@ -66,7 +74,7 @@ def sample(
 ) -> torch.Tensor:
     """x0 of shape cond.shape, pinned to `cond` where `mask` is 1."""
     device = cond.device
-    x = x_init if x_init is not None else torch.randn(cond.shape, device=device, generator=generator)
+    x = x_init if x_init is not None else _randn(cond.shape, device, generator)
     x = pin(x, cond, mask)
     ks = timesteps(diffusion, opts)
     ab = diffusion.alpha_bar.to(device)
@@ -90,7 +98,7 @@ def sample(
         k_next = ks[i + 1] if i + 1 < len(ks) else -1
         if k_next < 0:
             return x0
-        noise = torch.randn(x.shape, device=device, generator=generator)
+        noise = _randn(x.shape, device, generator)
         if opts.solver == "ddpm":
             mean, var = diffusion.posterior(x0, x, kt)
             x = mean + opts.temperature * var.sqrt() * noise
