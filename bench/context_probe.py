@@ -15,7 +15,6 @@ import torch
 
 from metadiffuser import pipeline
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.envs import get_family
 from metadiffuser.evaluation.rollout import infer_contexts
 
 
@@ -25,10 +24,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--windows", type=int, default=None)
     args = ap.parse_args()
-    run = pipeline.RunDir(args.run)
-    cfg = pipeline.load_config(run)
-    fam = get_family(cfg.env)
-    model, norms = pipeline.load_context(cfg, run, args.seed, torch.device("cpu"))
+    run, cfg, fam, model, norms = pipeline.open_run(args.run, args.seed)
     n_win = cfg.eval.context_windows if args.windows is None else args.windows
     g = torch.Generator().manual_seed(0)
 

@@ -23,7 +23,6 @@ from metadiffuser.context.window_reward import WindowReturnModel
 from metadiffuser.data.prepare import Ragged, normalize_transitions
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.data.windows import context_windows
-from metadiffuser.envs import get_family
 from metadiffuser.evaluation.rollout import infer_contexts
 
 
@@ -42,11 +41,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=None)
     args = ap.parse_args()
-    run = pipeline.RunDir(args.run)
-    cfg = pipeline.load_config(run)
-    fam = get_family(cfg.env)
+    run, cfg, fam, ctx, norms = pipeline.open_run(args.run, args.seed)
     o, a, H = fam.obs_dim, fam.act_dim, cfg.diffusion.horizon
-    ctx, norms = pipeline.load_context(cfg, run, args.seed, torch.device("cpu"))
     g = torch.Generator().manual_seed(args.seed)
     quals = ("expert", "medium", "random")
     train, test = fam.train_tasks(), fam.test_tasks()

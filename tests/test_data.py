@@ -57,6 +57,7 @@ def test_ragged_sampling_picks_rows_of_the_right_task():
     s = r.sample(torch.tensor([2, 0, 1, 1]), 50, torch.Generator().manual_seed(0))
     assert s.shape == (4, 50, 2)
     assert torch.equal(s[:, :, 0].mean(1), torch.tensor([2.0, 0.0, 1.0, 1.0], dtype=s.dtype))
+    assert r.group(1).shape == (5, 2) and r.group(1).eq(1).all() and r.group(2).eq(2).all()
 
 
 def test_minari_roundtrip_and_validation(tmp_path):

@@ -209,9 +209,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     for i in range(len(tasks)):
         zs = []
         for q in range(n_q):  # contexts from each quality alone, as the test tasks' warm-start data will be
-            g = i * n_q + q
-            w = windows.flat[windows.offsets[g] : windows.offsets[g] + windows.counts[g]]
-            zs.append(encode_task_windows(context, w, cfg.diffusion.z_windows, gen, n_sets=per_q).cpu())
+            zs.append(encode_task_windows(context, windows.group(i * n_q + q), cfg.diffusion.z_windows, gen, n_sets=per_q).cpu())
         bank.append(torch.cat(zs)[: cfg.diffusion.z_bank])
     z_bank = torch.stack(bank)
     writer = tb_writer(run.tb(f"seed_{seed}/diffusion"))
@@ -305,6 +303,15 @@ def run_all(cfg: Config, out: Path, force: bool = False, log=print, progress: bo
         pretrain(cfg, run, seed, force=force, log=log, progress=progress)
         train(cfg, run, seed, force=force, log=log, progress=progress)
     return evaluate(cfg, run, log=log, progress=progress)
+
+
+def open_run(path: Path, seed: int, device: str = "cpu"):
+    """(run, config, family, context model, normalisers) of an existing run: what tools that
+    inspect a trained run (bench/) start from."""
+    run = RunDir(path)
+    cfg = load_config(run)
+    context, norms = load_context(cfg, run, seed, resolve_device(device))
+    return run, cfg, get_family(cfg.env), context, norms
 
 
 def check_data(run: RunDir) -> None:

@@ -54,6 +54,11 @@ class Ragged:
     def n_tasks(self) -> int:
         return len(self.counts)
 
+    def group(self, i: int) -> torch.Tensor:
+        """All rows of group (task) i."""
+        start = int(self.offsets[i])
+        return self.flat[start : start + int(self.counts[i])]
+
     def sample(self, tasks: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """[len(tasks), n, ...]: n random rows of each listed task."""
         u = torch.rand(len(tasks), n, generator=generator)
