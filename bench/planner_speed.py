@@ -16,7 +16,6 @@ import numpy as np
 import torch
 
 from metadiffuser import pipeline
-from metadiffuser.envs import get_family
 from metadiffuser.planning.planner import Planner
 
 
@@ -40,7 +39,7 @@ def main() -> None:
     args = ap.parse_args()
     run = pipeline.RunDir(args.run)
     cfg = pipeline.load_config(run)
-    fam = get_family(cfg.env)
+    fam = pipeline.family_of(cfg)
     n_envs = len(fam.test_tasks()) * args.episodes_per_task
     base = pipeline.load_planner(cfg, run, args.seed, torch.device("cpu"))
     rows = []

@@ -52,6 +52,19 @@ def test_context_windows_are_consecutive_transitions():
     assert np.array_equal(r[2], ep.rewards[2:4]) and np.array_equal(a[0], ep.actions[:2])
 
 
+def test_short_episodes_are_joined_for_context_windows():
+    eps = [_episode(2), _episode(2, offset=100), _episode(5, offset=1000)]
+    w = context_windows(eps, 3)
+    # the two 2-step episodes join into one 4-step run (2 windows); the 5-step one gives 3
+    assert w.shape[0] == 2 + 3
+    rows = np.concatenate([w[0], w[1][-1:]])
+    assert np.array_equal(rows[:2, :2], eps[0].observations[:2]) and np.array_equal(rows[2:, :2], eps[1].observations[:2])
+    assert np.array_equal(w[2, :, :2], eps[2].observations[:3])
+    assert context_windows(eps, 9).shape[0] == 1  # all three joined: 9 transitions
+    with pytest.raises(ValueError, match="at least 10 steps"):
+        context_windows(eps, 10)
+
+
 def test_ragged_sampling_picks_rows_of_the_right_task():
     r = Ragged.from_list([np.zeros((3, 2)), np.ones((5, 2)), np.full((1, 2), 2.0)])
     s = r.sample(torch.tensor([2, 0, 1, 1]), 50, torch.Generator().manual_seed(0))

@@ -3,6 +3,8 @@
     metadiffuser run [--env point-robot] [--preset cpu] [--out DIR] [--force] [CONFIG FLAGS]
     metadiffuser collect|pretrain|train|evaluate --out DIR [CONFIG FLAGS]
     metadiffuser report RUN_DIR [RUN_DIR ...] [--tag TAG]
+    metadiffuser expert train --env cheetah-vel [--out DIR] [--steps N ...]   (MuJoCo families)
+    metadiffuser expert export --out DIR     (copy the chosen expert + medium to the shipped weights)
 
 CONFIG FLAGS override any field of the preset, e.g. `--planner.lam 0.5 --diffusion.beta 1`
 (`metadiffuser run --help` lists them all). A stage started in an existing run directory
@@ -107,6 +109,29 @@ def report_main(argv: list[str]) -> int:
     return 0
 
 
+def expert_main(argv: list[str]) -> int:
+    from metadiffuser.experts.sac import ExpertConfig, default_expert_config, export_expert, train_expert
+
+    if not argv or argv[0] not in ("train", "export"):
+        print("metadiffuser expert: choose `train` or `export`", file=sys.stderr)
+        return 2
+    action, rest = argv[0], argv[1:]
+    pre = argparse.ArgumentParser(prog=f"metadiffuser expert {action}", add_help=False)
+    pre.add_argument("--env", default="cheetah-vel")
+    pre.add_argument("--out", type=Path, default=None)
+    pre.add_argument("--dest", type=Path, default=None, help="export: weights folder (default: the package's shipped weights)")
+    pre.add_argument("--quiet", action="store_true")
+    known, rest = pre.parse_known_args(rest)
+    out = known.out or Path("runs") / "experts" / known.env
+    if action == "export":
+        export_expert(out, known.dest)
+        return 0
+    base = default_expert_config(known.env)
+    cfg = tyro.cli(ExpertConfig, default=base, args=rest, prog="metadiffuser expert train", config=(tyro.conf.FlagConversionOff,))
+    train_expert(cfg, out, progress=not known.quiet)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -118,10 +143,12 @@ def main(argv: list[str] | None = None) -> int:
             return stage_main(cmd, rest)
         if cmd == "report":
             return report_main(rest)
+        if cmd == "expert":
+            return expert_main(rest)
     except (ValueError, FileNotFoundError) as e:  # DatasetError, CheckpointError are ValueErrors
         print(f"metadiffuser {cmd}: error: {e}", file=sys.stderr)
         return 2
-    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report',))}", file=sys.stderr)
+    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report', 'expert'))}", file=sys.stderr)
     return 2
 
 

@@ -22,6 +22,7 @@ class DataConfig:
     warm_start_episodes: int = 5  # episodes per test task and quality (only used to infer z)
     expert_noise: float = 0.0  # std of Gaussian noise on the expert's training-data actions
     expert_random_prob: float = 0.0  # chance per step that the expert's training data takes a uniform action
+    experts_dir: str = ""  # MuJoCo families: folder of <env>/{expert,medium}.safetensors ("": the shipped ones)
     medium_target: float = 0.5  # medium return sits this far from random to expert
     seed: int = 12345  # collection seed (independent of the training seed)
 
@@ -111,32 +112,89 @@ def _replace(cfg, **kw):
     return dataclasses.replace(cfg, **kw)
 
 
+@dataclass(frozen=True)
+class FamilySettings:
+    """The per-environment choices of the paper (appendix H and the ablation tables' settings
+    that give its headline numbers): h, H, K, beta, omega, lambda."""
+
+    h: int
+    horizon: int
+    n_steps: int
+    beta: float
+    omega: float
+    lam: float
+
+
+PAPER_SETTINGS: dict[str, FamilySettings] = {
+    "point-robot": FamilySettings(h=4, horizon=4, n_steps=100, beta=0.3, omega=1.2, lam=0.5),
+    "cheetah-vel": FamilySettings(h=10, horizon=16, n_steps=100, beta=0.3, omega=1.6, lam=1.0),
+    "cheetah-dir": FamilySettings(h=10, horizon=16, n_steps=100, beta=0.0, omega=2.0, lam=0.5),
+    "ant-dir": FamilySettings(h=10, horizon=32, n_steps=100, beta=0.2, omega=1.4, lam=1.0),
+    "hopper-param": FamilySettings(h=20, horizon=32, n_steps=50, beta=0.1, omega=2.0, lam=2.0),
+    "walker-param": FamilySettings(h=20, horizon=32, n_steps=100, beta=0.2, omega=1.8, lam=2.0),
+}
+PAPER_SETTINGS["point-robot-square"] = PAPER_SETTINGS["point-robot"]
+
+
+def _apply_family(cfg: Config, fs: FamilySettings, n_steps: int | None = None) -> Config:
+    return _replace(
+        cfg,
+        context=_replace(cfg.context, h=fs.h),
+        diffusion=_replace(cfg.diffusion, horizon=fs.horizon, beta=fs.beta, n_steps=n_steps or fs.n_steps),
+        planner=_replace(cfg.planner, omega=fs.omega, lam=fs.lam),
+    )
+
+
+def _mujoco_cpu(cfg: Config) -> Config:
+    """MuJoCo families on 2 CPU cores: 200-step episodes and 20-32-step plans need a deeper
+    U-Net (three levels) and more steps than Point-Robot, and fewer episodes per task; about
+    an hour per seed here (collect ~5 min, pretrain ~10, train ~35, evaluate ~10)."""
+    return _replace(
+        cfg,
+        data=_replace(cfg.data, episodes_per_task=20, warm_start_episodes=5, expert_noise=0.1),
+        context=_replace(cfg.context, steps=6000, max_windows=32, targets_per_task=32),
+        diffusion=_replace(cfg.diffusion, dim=32, dim_mults=(1, 2, 4), batch_size=64, steps=30_000, lr=5e-4, ema_start=1000, z_windows=16),
+        eval=_replace(cfg.eval, episodes_per_task=3, context_windows=64),
+    )
+
+
 def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
     """The defaults of `preset` for `env`."""
     from metadiffuser.envs import get_family
 
-    get_family(env)  # fail early on an unknown env name
+    family = get_family(env)  # fail early on an unknown env name
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
+    mujoco = getattr(family, "learned_experts", False)
+    fs = PAPER_SETTINGS.get(env)
     cfg = Config(env=env, preset=preset)
     if preset == "quick":
         cfg = _replace(
             cfg,
-            data=_replace(cfg.data, episodes_per_task=4, warm_start_episodes=2),
+            data=_replace(cfg.data, episodes_per_task=4 if not mujoco else 2, warm_start_episodes=2 if not mujoco else 1),
             context=_replace(cfg.context, steps=60, batch_tasks=16, enc_hidden=32, model_hidden=32, max_windows=4),
             diffusion=_replace(cfg.diffusion, steps=60, batch_size=32, dim=8, n_steps=5, z_bank=4, ema_start=10, ema_every=5),
             planner=_replace(cfg.planner, n_candidates=2, t_stopgrad=1),
             eval=_replace(cfg.eval, episodes_per_task=1, context_windows=4),
         )
+        if mujoco and fs is not None:  # the family's h and H at tiny width, so shapes are exercised
+            cfg = _replace(cfg, context=_replace(cfg.context, h=fs.h), diffusion=_replace(cfg.diffusion, horizon=fs.horizon, dim_mults=(1, 2, 4)))
+    elif preset == "cpu":
+        if mujoco:
+            cfg = _mujoco_cpu(cfg)
+            if fs is not None:
+                cfg = _apply_family(cfg, fs, n_steps=20)
     elif preset == "paper":
         cfg = _replace(
             cfg,
-            data=_replace(cfg.data, episodes_per_task=200),
+            data=_replace(cfg.data, episodes_per_task=200 if not mujoco else 50),
             context=_replace(cfg.context, steps=100_000, batch_tasks=64, lr=2e-4, model_hidden=256),
-            diffusion=_replace(cfg.diffusion, n_steps=100, steps=1_000_000, batch_size=32, lr=2e-4, dim_mults=(1, 2, 4), ema_start=2000),
+            diffusion=_replace(cfg.diffusion, steps=1_000_000, batch_size=32, lr=2e-4, dim_mults=(1, 2, 4), ema_start=2000),
             planner=_replace(cfg.planner, n_candidates=64),
             eval=_replace(cfg.eval, episodes_per_task=5),
         )
+        if fs is not None:
+            cfg = _apply_family(cfg, fs)
     return cfg
 
 

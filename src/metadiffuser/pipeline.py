@@ -26,10 +26,9 @@ from metadiffuser.checkpoint import CheckpointError, load_checkpoint, load_modul
 from metadiffuser.config import Config, config_from_json
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import encode_task_windows, pretrain_context
-from metadiffuser.data.collect import behaviour_policies, calibrate_medium, collect_task
+from metadiffuser.data.collect import collect_task, make_behaviour_policies
 from metadiffuser.data.episodes import QUALITIES, DatasetError
 from metadiffuser.data.normalizer import TrajectoryNormalizers
-from metadiffuser.data.policies import ExpertPolicy, RandomPolicy
 from metadiffuser.data.prepare import context_arrays, fit_normalizers, plan_arrays
 from metadiffuser.data.storage import load_datasets, read_index, save_collection
 from metadiffuser.diffusion.process import GaussianDiffusion
@@ -108,6 +107,16 @@ def load_config(run: RunDir) -> Config:
     return config_from_json(json.loads(run.config.read_text()))
 
 
+def family_of(cfg: Config):
+    """The config's task family, using `data.experts_dir` for its experts when one is given."""
+    family = get_family(cfg.env)
+    if cfg.data.experts_dir:
+        if not hasattr(family, "experts_dir"):
+            raise ValueError(f"{cfg.env} has an analytic expert; data.experts_dir applies to the MuJoCo families")
+        family.experts_dir = Path(cfg.data.experts_dir)
+    return family
+
+
 def method_name(cfg: Config) -> str:
     """beta = 1 never shows the model a context: that is the paper's UDiffuser."""
     return "udiffuser" if cfg.diffusion.beta >= 1.0 else "metadiffuser"
@@ -115,16 +124,14 @@ def method_name(cfg: Config) -> str:
 
 # --------------------------------------------------------------------------- collect
 def collect(cfg: Config, run: RunDir, force: bool = False, log=print) -> None:
-    family = get_family(cfg.env)
+    family = family_of(cfg)
     settings = {"family": family.describe(), "data": asdict(cfg.data)}
     index = read_index(run.data)
     if index is not None and index.get("settings") == settings and not force:
         log(f"[collect] datasets in {run.data} match the config; skipping")
         return
     train, test = family.train_tasks(), family.test_tasks()
-    expert, rnd = ExpertPolicy(family.expert_action), RandomPolicy(family.act_dim)
-    p_medium, calib = calibrate_medium(family, train, expert, rnd, seed=cfg.data.seed, target=cfg.data.medium_target)
-    policies = behaviour_policies(family, cfg.data.expert_noise, p_medium, cfg.data.expert_random_prob)
+    policies, calib = make_behaviour_policies(family, train, cfg.data, seed=cfg.data.seed)
     datasets = []
     t0 = time.time()
     jobs = [(t, q, cfg.data.episodes_per_task) for t in train for q in QUALITIES] + [
@@ -139,7 +146,7 @@ def collect(cfg: Config, run: RunDir, force: bool = False, log=print) -> None:
 
 # --------------------------------------------------------------------------- pretrain
 def _train_data(cfg: Config, run: RunDir):
-    family = get_family(cfg.env)
+    family = family_of(cfg)
     tasks = family.train_tasks()
     qualities = list(dict.fromkeys(("expert", *cfg.context.train_qualities)))
     by_q = {q: load_datasets(run.data, family, tasks, q) for q in qualities}
@@ -244,7 +251,7 @@ def load_planner(cfg: Config, run: RunDir, seed: int, device: torch.device) -> P
 
 # --------------------------------------------------------------------------- evaluate
 def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:
-    family = get_family(cfg.env)
+    family = family_of(cfg)
     test = family.test_tasks()
     device = resolve_device(cfg.device)
     E = cfg.eval.episodes_per_task
@@ -286,7 +293,7 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
     text = (
         f"# MetaDiffuser results: {cfg.env}{' (' + tag + ')' if tag else ''}\n\n"
         f"Preset `{cfg.preset}`, seeds {list(cfg.seeds)}, {cfg.eval.episodes_per_task} episodes per test task "
-        f"and seed, {len(get_family(cfg.env).test_tasks())} test tasks. Mean and std over tasks, episodes and seeds.\n\n"
+        f"and seed, {len(family_of(cfg).test_tasks())} test tasks. Mean and std over tasks, episodes and seeds.\n\n"
         f"{table}\n\nPlanner: {cfg.planner.solver}, {ms:.1f} ms per env step (all test episodes in one batch).\n\n"
         f"Config: `config.json` in this folder; per-record planner settings in `{rpath.name}`.\n"
     )
@@ -311,7 +318,7 @@ def open_run(path: Path, seed: int, device: str = "cpu"):
     run = RunDir(path)
     cfg = load_config(run)
     context, norms = load_context(cfg, run, seed, resolve_device(device))
-    return run, cfg, get_family(cfg.env), context, norms
+    return run, cfg, family_of(cfg), context, norms
 
 
 def check_data(run: RunDir) -> None:

@@ -90,6 +90,25 @@ def behaviour_policies(family: TaskFamily, expert_noise: float, medium_p: float,
     return {"expert": expert, "medium": MixturePolicy(ExpertPolicy(family.expert_action), random, medium_p), "random": random}
 
 
+def make_behaviour_policies(family: TaskFamily, train: list[Task], data_cfg, seed: int) -> tuple[dict[str, Policy], dict]:
+    """The expert / medium / random policies of a family, and how the medium one was obtained.
+
+    Families with learned experts (the MuJoCo ones) ship a SAC expert and an earlier snapshot
+    of it as the medium policy; analytic-expert families (Point-Robot) get a medium policy by
+    mixing the expert with uniform actions, calibrated to sit half-way in return.
+    """
+    if getattr(family, "learned_experts", False):
+        random = RandomPolicy(family.act_dim)
+        expert: Policy = ExpertPolicy(family.expert_action, noise_std=data_cfg.expert_noise)
+        if data_cfg.expert_random_prob > 0:
+            expert = MixturePolicy(expert, random, data_cfg.expert_random_prob)
+        policies = {"expert": expert, "medium": ExpertPolicy(family.medium_action), "random": random}
+        return policies, {"medium_source": "shipped SAC snapshot", "experts": family.expert_info()}
+    expert, rnd = ExpertPolicy(family.expert_action), RandomPolicy(family.act_dim)
+    p_medium, calib = calibrate_medium(family, train, expert, rnd, seed=seed, target=data_cfg.medium_target)
+    return behaviour_policies(family, data_cfg.expert_noise, p_medium, data_cfg.expert_random_prob), calib
+
+
 def collect_task(family: TaskFamily, task: Task, quality: str, policy: Policy, n_episodes: int, seed: int) -> TaskDataset:
     ds = TaskDataset(task, quality, rollout(family, task, policy, n_episodes, seed))
     ds.validate(family.obs_dim, family.act_dim)

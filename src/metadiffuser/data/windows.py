@@ -3,7 +3,10 @@
 * plan windows, length H: rows [s_t, a_t] that the diffusion model generates;
 * context windows, length h: rows (s_t, a_t, r_t, s_{t+1}) that the encoder reads.
 
-Windows never cross an episode boundary; episodes shorter than the window are skipped.
+Plan windows never cross an episode boundary; episodes shorter than H are skipped. Context
+windows do not either, except that episodes shorter than h (a random policy's Hopper falls
+within ~20 steps) are joined end to end so they still give windows: every row stays a real
+transition of the task, which is all the context encoder needs.
 """
 
 from __future__ import annotations
@@ -40,9 +43,15 @@ def context_windows(episodes: list[Episode], h: int) -> np.ndarray:
     if h < 1:
         raise ValueError(f"context length h must be >= 1, got {h}")
     out = []
+    short: list[np.ndarray] = []
     for ep in episodes:
         tr = transitions(ep)
-        out.extend(tr[t : t + h] for t in _starts(len(ep), h))
+        if len(ep) < h:
+            short.append(tr)
+            if sum(len(x) for x in short) < h:
+                continue
+            tr, short = np.concatenate(short), []
+        out.extend(tr[t : t + h] for t in _starts(len(tr), h))
     if not out:
         raise ValueError(f"no episode is at least {h} steps long: cannot cut context windows of h={h}")
     return np.stack(out)

@@ -7,9 +7,24 @@ from collections.abc import Callable
 from metadiffuser.envs.base import Task, TaskFamily
 from metadiffuser.envs.point_robot import PointRobotEnv, PointRobotFamily
 
+
+def _mujoco(kind: str) -> TaskFamily:
+    """MuJoCo families import lazily, so Point-Robot works without the `mujoco` extra."""
+    from metadiffuser.envs import ant, cheetah, param
+
+    return {
+        "cheetah-vel": cheetah.CheetahVelFamily,
+        "cheetah-dir": cheetah.CheetahDirFamily,
+        "ant-dir": ant.AntDirFamily,
+        "hopper-param": param.HopperParamFamily,
+        "walker-param": param.WalkerParamFamily,
+    }[kind]()
+
+
 _REGISTRY: dict[str, Callable[[], TaskFamily]] = {
     "point-robot": lambda: PointRobotFamily("semicircle"),
     "point-robot-square": lambda: PointRobotFamily("square"),
+    **{name: (lambda name=name: _mujoco(name)) for name in ("cheetah-vel", "cheetah-dir", "ant-dir", "hopper-param", "walker-param")},
 }
 
 

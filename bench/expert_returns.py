@@ -1,0 +1,74 @@
+"""Returns of the shipped experts (the Oracle row), medium and random policies on each MuJoCo
+family's test tasks, 200-step episodes, beside the oracle returns the paper reports.
+
+Usage: python bench/expert_returns.py [--envs cheetah-vel cheetah-dir ...] [--episodes 3] [--out FILE.md]
+
+The paper's oracles were per-task SAC experts on mujoco-py envs; ours is one
+ground-truth-conditioned SAC policy per family on Gymnasium v5 (docs/results.md), so compare
+fractions, not digits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from metadiffuser.data.policies import RandomPolicy
+from metadiffuser.envs import get_family
+from metadiffuser.evaluation.rollout import run_episodes
+
+# Table 1 of the paper, its Oracle row (reference values, not results of this code)
+PAPER_ORACLE = {"cheetah-vel": -32.4, "cheetah-dir": 943.4, "ant-dir": 314.4, "walker-param": 447.2, "hopper-param": 429.6}
+
+
+def family_returns(env: str, episodes: int, seed: int = 0) -> dict:
+    family = get_family(env)
+    test = family.test_tasks()
+    E = episodes
+    params = np.stack([test[j // E].params for j in range(len(test) * E)])
+    rnd = RandomPolicy(family.act_dim)
+    rng = np.random.default_rng(seed)
+    policies = {
+        "expert": lambda obs, idx: family.expert_action(obs, params[idx]),
+        "medium": lambda obs, idx: family.medium_action(obs, params[idx]),
+        "random": lambda obs, idx: rnd(obs, test[0], rng),
+    }
+    out = {"env": env, "episodes": len(test) * E}
+    for name, pol in policies.items():
+        t0 = time.time()
+        r = run_episodes(family, test, pol, E, seed=seed)
+        out[name], out[f"{name}_std"], out[f"{name}_s"] = float(r.mean()), float(r.std()), time.time() - t0
+    out["info"] = family.expert_info()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--envs", nargs="+", default=list(PAPER_ORACLE))
+    ap.add_argument("--episodes", type=int, default=3, help="episodes per test task")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    lines = [
+        "| env | expert (Oracle) | medium | random | paper oracle | expert / paper | expert step | medium step |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for env in args.envs:
+        r = family_returns(env, args.episodes)
+        p = PAPER_ORACLE.get(env)
+        frac = (p / r["expert"] if p < 0 else r["expert"] / p) if p is not None else float("nan")
+        lines.append(
+            f"| {env} | {r['expert']:.1f} +- {r['expert_std']:.1f} | {r['medium']:.1f} | {r['random']:.1f} | {p} | {frac:.2f} "
+            f"| {r['info'].get('expert', {}).get('step')} | {r['info'].get('medium', {}).get('step')} |"
+        )
+        print(lines[-1], flush=True)
+    text = "\n".join(lines) + f"\n\n{args.episodes} episodes per test task, 200 steps, deterministic actors.\n"
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Ground-truth-conditioned SAC experts of the MuJoCo families: training, export, loading."""

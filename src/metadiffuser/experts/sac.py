@@ -1,0 +1,317 @@
+"""Train one ground-truth-conditioned SAC expert per family (stable-baselines3), resumably.
+
+The paper trains a SAC expert per task; that costs far more than a 2-core machine has, so one
+policy is trained per family instead, on observation + the task's true parameters
+(`family.expert_features`), with a fresh task drawn from the family's distribution every
+episode. It is the Oracle of the results and the source of the expert data; an earlier
+snapshot of the same training at about half its return gives the medium data.
+
+    <out>/expert_config.json         the ExpertConfig (a resume must match it)
+    <out>/train_state.safetensors    SAC weights, optimiser states and replay buffer (+ .json)
+    <out>/snapshots/step_<n>.safetensors   the actor at each evaluation
+    <out>/progress.jsonl             evaluation returns, one JSON line per evaluation
+    <out>/tb/                        TensorBoard logs
+
+Nothing is pickled: the training state is tensors in safetensors plus JSON, so an interrupted
+run continues from its last checkpoint (the env restarts a fresh episode there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from metadiffuser.checkpoint import load_checkpoint, save_checkpoint
+from metadiffuser.data.collect import rollout
+from metadiffuser.data.policies import ExpertPolicy, RandomPolicy
+from metadiffuser.envs import get_family
+from metadiffuser.envs.base import Task
+from metadiffuser.envs.mujoco_base import MujocoFamily
+from metadiffuser.experts.actor import SquashedGaussianActor, load_actor, save_actor
+from metadiffuser.experts.store import WEIGHTS_DIR, shipped_path
+from metadiffuser.runtime import resolve_device, tb_writer
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    env: str = "cheetah-vel"
+    steps: int = 300_000
+    hidden: tuple[int, ...] = (128, 128)  # SB3 default 256x256 updates ~2x slower on CPU
+    batch_size: int = 256
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    learning_starts: int = 5_000
+    eval_every: int = 10_000  # evaluate, snapshot the actor and checkpoint every this many steps
+    seed: int = 0
+    device: str = "auto"
+    threads: int = 1
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def identity(self) -> dict:
+        """What a resumed run must share with the run it continues (it may train longer)."""
+        return {k: v for k, v in json.loads(json.dumps(self.to_json())).items() if k not in RESUMABLE_KEYS}
+
+
+RESUMABLE_KEYS = ("steps", "eval_every", "threads", "device")
+
+
+# What each family's expert needs within this machine's budget (SAC ~55-65 steps/s per core).
+DEFAULT_STEPS = {"cheetah-vel": 400_000, "cheetah-dir": 400_000, "ant-dir": 500_000, "hopper-param": 300_000, "walker-param": 300_000}
+
+
+def default_expert_config(env: str) -> ExpertConfig:
+    family = get_family(env)
+    if not isinstance(family, MujocoFamily):
+        raise ValueError(f"{env} has an analytic expert; SAC experts are for the MuJoCo families")
+    return ExpertConfig(env=env, steps=DEFAULT_STEPS.get(env, 300_000))
+
+
+class TaskSamplingEnv(gym.Env):
+    """A family env whose task is redrawn every episode; the observation carries the task's
+    ground-truth features, so one policy can act well in all of them."""
+
+    def __init__(self, family: MujocoFamily, seed: int):
+        self.family = family
+        self.rng = np.random.default_rng(seed)
+        first = family._sample_params(1, self.rng)[0]
+        self.env = family.make_env(Task(family.name, 0, first))
+        self.params = first
+        dim = family.obs_dim + family.feature_dim
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (family.act_dim,), np.float32)
+        self._seed = seed
+
+    def _obs(self, obs: np.ndarray) -> np.ndarray:
+        return np.concatenate([obs, self.family.expert_features(self.params)]).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.params = self.family._sample_params(1, self.rng)[0]
+        self.env.set_params(self.params)
+        obs, info = self.env.reset(seed=int(self.rng.integers(2**31)))
+        return self._obs(obs), info
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        return self._obs(obs), r, term, trunc, info
+
+
+def expert_policy(family: MujocoFamily, actor: SquashedGaussianActor) -> ExpertPolicy:
+    def act(obs: np.ndarray, params: np.ndarray) -> np.ndarray:
+        feats = np.broadcast_to(family.expert_features(params), (*np.shape(obs)[:-1], family.feature_dim))
+        return actor.act(np.concatenate([obs, feats], axis=-1))
+
+    return ExpertPolicy(act)
+
+
+def evaluation_tasks(family: MujocoFamily) -> tuple[list[Task], int]:
+    """The family's test tasks, with enough episodes each for about 10 evaluation episodes."""
+    tasks = family.test_tasks()
+    return tasks, max(1, math.ceil(10 / len(tasks)))
+
+
+def evaluate_policy(family: MujocoFamily, policy, seed: int = 777) -> float:
+    tasks, n = evaluation_tasks(family)
+    return float(np.mean([ep.episode_return for k, t in enumerate(tasks) for ep in rollout(family, t, policy, n, seed + 100 * k)]))
+
+
+# --------------------------------------------------------------------------- training state
+def _optimizer_tensors(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list]:
+    sd = opt.state_dict()
+    tensors = {}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            tensors[f"{prefix}.state.{pid}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    return tensors, sd["param_groups"]
+
+
+def _load_optimizer(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], groups: list) -> None:
+    state: dict[int, dict] = {}
+    head = f"{prefix}.state."
+    for key, v in tensors.items():
+        if key.startswith(head):
+            pid, k = key[len(head) :].split(".", 1)
+            state.setdefault(int(pid), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": groups})
+
+
+def _ent_optimizer(model):
+    return model.ent_coef_optimizer
+
+
+def save_train_state(path: Path, model, cfg: ExpertConfig) -> None:
+    tensors = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
+    groups = {}
+    for name, opt in (("actor_opt", model.actor.optimizer), ("critic_opt", model.critic.optimizer), ("ent_opt", _ent_optimizer(model))):
+        t, g = _optimizer_tensors(name, opt)
+        tensors.update(t)
+        groups[name] = g
+    tensors["log_ent_coef"] = model.log_ent_coef.detach()
+    rb = model.replay_buffer
+    n = rb.buffer_size if rb.full else rb.pos
+    for f in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        tensors[f"replay.{f}"] = torch.from_numpy(np.ascontiguousarray(getattr(rb, f)[:n]))
+    meta = {
+        "kind": "sac-train-state",
+        "config": cfg.to_json(),
+        "num_timesteps": int(model.num_timesteps),
+        "n_updates": int(model._n_updates),
+        "episode_num": int(model._episode_num),
+        "replay_pos": int(rb.pos),
+        "replay_full": bool(rb.full),
+        "param_groups": groups,
+    }
+    save_checkpoint(path, tensors, meta)
+
+
+def load_train_state(path: Path, model, cfg: ExpertConfig) -> int:
+    tensors, meta = load_checkpoint(path, "sac-train-state")
+    if {k: v for k, v in meta["config"].items() if k not in RESUMABLE_KEYS} != cfg.identity():
+        raise ValueError(f"{path} was written by another expert config; use another --out or the same settings")
+    model.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("policy.")})
+    groups = meta["param_groups"]
+    _load_optimizer("actor_opt", model.actor.optimizer, tensors, groups["actor_opt"])
+    _load_optimizer("critic_opt", model.critic.optimizer, tensors, groups["critic_opt"])
+    _load_optimizer("ent_opt", _ent_optimizer(model), tensors, groups["ent_opt"])
+    with torch.no_grad():
+        model.log_ent_coef.copy_(tensors["log_ent_coef"])
+    rb = model.replay_buffer
+    for f in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        arr = tensors[f"replay.{f}"].numpy()
+        getattr(rb, f)[: len(arr)] = arr
+    rb.pos, rb.full = meta["replay_pos"], meta["replay_full"]
+    model.num_timesteps = meta["num_timesteps"]
+    model._n_updates = meta["n_updates"]
+    model._episode_num = meta["episode_num"]
+    return model.num_timesteps
+
+
+def _snapshot(model, family: MujocoFamily, cfg: ExpertConfig) -> SquashedGaussianActor:
+    return SquashedGaussianActor.from_sb3(model.actor, family.obs_dim + family.feature_dim, family.act_dim, cfg.hidden).eval()
+
+
+def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True) -> Path:
+    """Train (or resume) the family's SAC expert in `out`; returns `out`."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm.auto import tqdm
+
+    family = get_family(cfg.env)
+    if not isinstance(family, MujocoFamily):
+        raise ValueError(f"{cfg.env} has an analytic expert; SAC experts are for the MuJoCo families")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "expert_config.json"
+    if cfg_path.exists() and {k: v for k, v in json.loads(cfg_path.read_text()).items() if k not in RESUMABLE_KEYS} != cfg.identity():
+        raise ValueError(f"{out} holds an expert run with another config ({cfg_path}); use another --out")
+    cfg_path.write_text(json.dumps(cfg.to_json(), indent=2))
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    env = TaskSamplingEnv(family, cfg.seed)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        learning_rate=cfg.lr,
+        buffer_size=max(cfg.steps, 1),
+        learning_starts=cfg.learning_starts,
+        batch_size=cfg.batch_size,
+        tau=cfg.tau,
+        gamma=cfg.gamma,
+        policy_kwargs={"net_arch": list(cfg.hidden)},
+        seed=cfg.seed,
+        device=device,
+        verbose=0,
+    )
+    state_path = out / "train_state.safetensors"
+    start = load_train_state(state_path, model, cfg) if state_path.exists() else 0
+    if start >= cfg.steps:
+        log(f"[expert] {out} already trained for {start} steps")
+        return out
+    if start:
+        log(f"[expert] resuming {cfg.env} at step {start}")
+    writer = tb_writer(out / "tb")
+    progress_file = out / "progress.jsonl"
+    bar = tqdm(total=cfg.steps, initial=start, desc=f"SAC {cfg.env}", disable=not progress, mininterval=2.0)
+    t0 = time.time()
+
+    class Monitor(BaseCallback):
+        """Progress every step; evaluation and checkpoint at rollout end, when the step's
+        transition is already in the replay buffer (SB3 stores it after `_on_step`)."""
+
+        def _on_step(self) -> bool:
+            bar.update(1)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            n = self.model.num_timesteps
+            if n % cfg.eval_every == 0 or n == cfg.steps:
+                actor = _snapshot(self.model, family, cfg)
+                ret = evaluate_policy(family, expert_policy(family, actor))
+                save_actor(out / "snapshots" / f"step_{n:08d}.safetensors", actor, {"family": cfg.env, "step": n, "eval_return": ret})
+                save_train_state(state_path, self.model, cfg)
+                rec = {"step": n, "eval_return": ret, "seconds": time.time() - t0}
+                with progress_file.open("a") as f:
+                    f.write(json.dumps(rec) + "\n")
+                writer.add_scalar("expert/eval_return", ret, n)
+                bar.set_postfix(ret=f"{ret:.1f}")
+                log(f"[expert] {cfg.env} step {n}: eval return {ret:.2f} ({(n - start) / (time.time() - t0):.0f} steps/s)")
+
+    model.learn(total_timesteps=cfg.steps - start, callback=Monitor(), reset_num_timesteps=False)
+    bar.close()
+    writer.close()
+    return out
+
+
+# --------------------------------------------------------------------------- export
+def read_progress(out: Path) -> list[dict]:
+    path = Path(out) / "progress.jsonl"
+    if not path.exists():
+        raise FileNotFoundError(f"no progress.jsonl in {out}: train the expert first (`metadiffuser expert train`)")
+    recs = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            recs[r["step"]] = r  # a resumed run may repeat a step; the last line wins
+    return [recs[k] for k in sorted(recs)]
+
+
+def choose_snapshots(records: list[dict], random_return: float, target: float = 0.5) -> tuple[dict, dict]:
+    """The expert is the best evaluated snapshot; the medium one is the earlier snapshot whose
+    return is nearest `target` of the way from the random to the expert return."""
+    if not records:
+        raise ValueError("no evaluated snapshots to choose from")
+    best = max(records, key=lambda r: (r["eval_return"], r["step"]))
+    goal = random_return + target * (best["eval_return"] - random_return)
+    earlier = [r for r in records if r["step"] < best["step"]] or [best]
+    medium = min(earlier, key=lambda r: abs(r["eval_return"] - goal))
+    return best, {**medium, "target_return": goal}
+
+
+def export_expert(out: Path, dest: Path | None = None, target: float = 0.5, log=print) -> dict:
+    """Copy the chosen expert and medium snapshots of a training run to the shipped weights."""
+    out = Path(out)
+    cfg = ExpertConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads((out / "expert_config.json").read_text()).items()})
+    family = get_family(cfg.env)
+    random_return = evaluate_policy(family, RandomPolicy(family.act_dim))
+    best, medium = choose_snapshots(read_progress(out), random_return, target)
+    summary = {"env": cfg.env, "random_return": random_return, "expert_config": cfg.to_json()}
+    for role, rec in (("expert", best), ("medium", medium)):
+        actor, meta = load_actor(out / "snapshots" / f"step_{rec['step']:08d}.safetensors", cfg.env)
+        path = shipped_path(cfg.env, role, dest or WEIGHTS_DIR)
+        info = {"family": cfg.env, "role": role, "step": rec["step"], "eval_return": rec["eval_return"], "random_return": random_return}
+        save_actor(path, actor, {**info, "expert_config": cfg.to_json()})
+        summary[role] = info
+        log(f"[expert] {cfg.env} {role}: snapshot at step {rec['step']} (eval return {rec['eval_return']:.2f}) -> {path}")
+    return summary

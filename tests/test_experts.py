@@ -1,0 +1,88 @@
+"""SAC experts: the plain actor matches SB3's, training resumes exactly where it stopped, and the
+medium snapshot is chosen by return."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("mujoco")
+pytest.importorskip("stable_baselines3")
+
+from metadiffuser.experts.actor import load_actor  # noqa: E402
+from metadiffuser.experts.sac import ExpertConfig, choose_snapshots, export_expert, read_progress, train_expert  # noqa: E402
+from metadiffuser.experts.store import load_shipped_actor  # noqa: E402
+
+TINY = ExpertConfig(env="hopper-param", steps=400, hidden=(16, 16), batch_size=32, learning_starts=100, eval_every=200, device="cpu", threads=1)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("expert")
+    train_expert(TINY, out, log=lambda *_: None, progress=False)
+    return out
+
+
+def test_training_writes_snapshots_and_progress(trained):
+    recs = read_progress(trained)
+    assert [r["step"] for r in recs] == [200, 400]
+    assert (trained / "snapshots" / "step_00000400.safetensors").exists()
+    meta = json.loads((trained / "train_state.json").read_text())
+    from safetensors.numpy import load_file
+
+    replay = load_file(str(trained / "train_state.safetensors"))["replay.observations"]
+    assert meta["num_timesteps"] == 400 and len(replay) == 400  # every step's transition is kept
+
+
+def test_plain_actor_matches_sb3(trained):
+    from stable_baselines3 import SAC
+
+    from metadiffuser.experts.sac import TaskSamplingEnv, load_train_state
+    from metadiffuser.envs import get_family
+
+    family = get_family("hopper-param")
+    model = SAC("MlpPolicy", TaskSamplingEnv(family, 0), buffer_size=400, policy_kwargs={"net_arch": [16, 16]}, device="cpu", batch_size=32)
+    load_train_state(trained / "train_state.safetensors", model, TINY)
+    actor, _ = load_actor(trained / "snapshots" / "step_00000400.safetensors", "hopper-param")
+    obs = np.random.default_rng(0).standard_normal((5, family.obs_dim + family.feature_dim)).astype(np.float32)
+    sb3, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(actor.act(obs), sb3, atol=1e-5)
+
+
+def test_resume_continues_from_the_checkpoint(trained, tmp_path):
+    import shutil
+
+    out = tmp_path / "resumed"
+    shutil.copytree(trained, out)
+    longer = ExpertConfig(**{**TINY.to_json(), "hidden": TINY.hidden, "steps": 600})
+    train_expert(longer, out, log=lambda *_: None, progress=False)
+    assert [r["step"] for r in read_progress(out)] == [200, 400, 600]
+    meta = json.loads((out / "train_state.json").read_text())
+    assert meta["num_timesteps"] == 600 and meta["n_updates"] > json.loads((trained / "train_state.json").read_text())["n_updates"]
+    other = ExpertConfig(**{**TINY.to_json(), "hidden": (32, 32)})
+    with pytest.raises(ValueError, match="another config"):
+        train_expert(other, out, log=lambda *_: None, progress=False)
+
+
+def test_choose_snapshots_picks_best_and_half_way():
+    recs = [{"step": s, "eval_return": r} for s, r in [(10, -300.0), (20, -200.0), (30, -120.0), (40, -50.0), (50, -60.0)]]
+    best, medium = choose_snapshots(recs, random_return=-300.0)
+    assert best["step"] == 40
+    assert medium["target_return"] == pytest.approx(-175.0) and medium["step"] == 20
+
+
+def test_export_and_load(trained, tmp_path):
+    summary = export_expert(trained, tmp_path, log=lambda *_: None)
+    assert set(summary) >= {"expert", "medium", "random_return"}
+    actor = load_shipped_actor("hopper-param", "expert", tmp_path)
+    assert actor.act(np.zeros((2, actor.in_dim))).shape == (2, 3)
+    with pytest.raises(FileNotFoundError, match="expert train"):
+        load_shipped_actor("walker-param", "expert", tmp_path)
+    with pytest.raises(ValueError, match="not of"):
+        load_actor(tmp_path / "hopper-param" / "expert.safetensors", "walker-param")
+    with pytest.raises(ValueError, match="features"):
+        actor.act(np.zeros((2, actor.in_dim + 1)))
+    assert torch.is_tensor(actor.mu.weight)

@@ -1,0 +1,47 @@
+"""The whole pipeline on a MuJoCo family (tiny preset, stand-in experts with random weights:
+tests never train an expert)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("mujoco")
+
+from metadiffuser.cli import main  # noqa: E402
+from metadiffuser.envs import get_family  # noqa: E402
+from metadiffuser.experts.actor import SquashedGaussianActor, save_actor  # noqa: E402
+from metadiffuser.experts.store import shipped_path  # noqa: E402
+
+
+def write_standin_experts(root, env: str) -> None:
+    family = get_family(env)
+    for i, role in enumerate(("expert", "medium")):
+        torch.manual_seed(i)
+        actor = SquashedGaussianActor(family.obs_dim + family.feature_dim, family.act_dim, (16, 16))
+        save_actor(shipped_path(env, role, root), actor, {"family": env, "role": role, "step": i})
+
+
+def test_quick_pipeline_on_cheetah_vel(tmp_path):
+    experts = tmp_path / "experts"
+    write_standin_experts(experts, "cheetah-vel")
+    out = tmp_path / "run"
+    args = ["run", "--env", "cheetah-vel", "--preset", "quick", "--out", str(out), "--quiet", "--data.experts_dir", str(experts)]
+    args += ["--data.episodes_per_task", "1", "--eval.warm_starts", "expert", "--threads", "1"]
+    assert main(args) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert len(results) == 1 and results[0]["env"] == "cheetah-vel" and np.isfinite(results[0]["mean_return"])
+    index = json.loads((out / "data" / "index.json").read_text())
+    assert index["calibration"]["medium_source"] == "shipped SAC snapshot"
+    assert index["calibration"]["experts"]["expert"]["role"] == "expert"
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["context"]["h"] == 10 and cfg["diffusion"]["horizon"] == 16  # the paper's h and H for Cheetah-Vel
+
+
+def test_missing_experts_give_a_clear_error(tmp_path):
+    out = tmp_path / "run"
+    code = main(["collect", "--env", "hopper-param", "--preset", "quick", "--out", str(out), "--data.experts_dir", str(tmp_path / "none")])
+    assert code == 2
