@@ -148,6 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:  # DatasetError, CheckpointError are ValueErrors
         print(f"metadiffuser {cmd}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"metadiffuser {cmd}: interrupted; finished stages and saved checkpoints are kept", file=sys.stderr)
+        return 130
     print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report', 'expert'))}", file=sys.stderr)
     return 2
 

@@ -37,11 +37,13 @@ from metadiffuser.envs import get_family
 from metadiffuser.evaluation.report import SUMMARY_COLUMNS, csv_table, make_record, markdown_table, summarize, write_results
 from metadiffuser.evaluation.rollout import infer_contexts, oracle_policy, run_episodes
 from metadiffuser.planning.planner import Planner
+from metadiffuser.resume import clear_state
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads, tb_writer
 
 CONTEXT_SECTIONS = ("data", "context")
 RUNTIME_KEYS = ("seeds", "threads", "device")  # may change between invocations of one run
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
+SAVE_EVERY = 1000  # training steps between resumable checkpoints of a stage in progress
 
 
 class RunDir:
@@ -64,6 +66,10 @@ class RunDir:
 
     def diffusion_ckpt(self, seed: int) -> Path:
         return self.seed_dir(seed) / "diffusion.safetensors"
+
+    def state(self, seed: int, stage: str) -> Path:
+        """The periodic training state of a stage in progress (removed when the stage is done)."""
+        return self.seed_dir(seed) / f"{stage}.state.safetensors"
 
     def tb(self, name: str) -> Path:
         return self.root / "tb" / name
@@ -173,7 +179,10 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
     device = resolve_device(cfg.device)
     writer = tb_writer(run.tb(f"seed_{seed}/context"))
     t0 = time.time()
-    model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress)
+    state = run.state(seed, "context")
+    if force:
+        clear_state(state)
+    model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, SAVE_EVERY)
     writer.close()
     meta = {
         "kind": "context",
@@ -186,6 +195,7 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
         "train_seconds": time.time() - t0,
     }
     save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
+    clear_state(state)
     log(f"[pretrain] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
 
 
@@ -221,7 +231,10 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     z_bank = torch.stack(bank)
     writer = tb_writer(run.tb(f"seed_{seed}/diffusion"))
     t0 = time.time()
-    model, _ = train_diffusion(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress)
+    state = run.state(seed, "diffusion")
+    if force:
+        clear_state(state)
+    model, _ = train_diffusion(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, SAVE_EVERY)
     writer.close()
     meta = {
         "kind": "diffusion",
@@ -235,6 +248,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
         "train_seconds": time.time() - t0,
     }
     save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
+    clear_state(state)
     log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
 
 

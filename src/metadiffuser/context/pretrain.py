@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from tqdm.auto import tqdm
 
 from metadiffuser.config import ContextConfig
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.prepare import Ragged
+from metadiffuser.resume import TrainingState, run_steps
 
 
 def split_transitions(tr: torch.Tensor, obs_dim: int, act_dim: int):
@@ -25,12 +28,19 @@ def pretrain_context(
     device: torch.device,
     writer=None,
     progress: bool = True,
+    state_path: Path | None = None,
+    config_hash: str = "",
+    save_every: int = 1000,
 ) -> ContextModel:
+    """Trains E, R, P jointly; with `state_path`, checkpoints every `save_every` steps and
+    resumes from there (bit-identical on CPU)."""
     model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
-    bar = tqdm(range(cfg.steps), desc="pretrain context", disable=not progress, mininterval=1.0)
-    for step in bar:
+    bar = tqdm(total=cfg.steps, desc="pretrain context", disable=not progress, mininterval=1.0)
+    state = TrainingState(state_path, config_hash, {"model": model}, {"opt": opt}, {"gen": generator})
+
+    def step_fn(step: int) -> None:
         tasks = torch.randint(0, trans.n_tasks, (cfg.batch_tasks,), generator=generator)
         quality = torch.randint(0, n_q, (cfg.batch_tasks,), generator=generator)
         n_win = int(torch.randint(1, cfg.max_windows + 1, (1,), generator=generator))
@@ -46,6 +56,9 @@ def pretrain_context(
             if writer is not None:
                 for k, v in vals.items():
                     writer.add_scalar(f"context/{k}_loss", v, step)
+
+    run_steps(cfg.steps, state, save_every, step_fn, bar)
+    bar.close()
     model.eval()
     return model
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import torch
 from tqdm.auto import tqdm
@@ -11,6 +12,7 @@ from metadiffuser.config import DiffusionConfig
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.nn.temporal_unet import TemporalUnet
+from metadiffuser.resume import TrainingState, run_steps
 
 
 class EMA:
@@ -62,8 +64,12 @@ def train_diffusion(
     device: torch.device,
     writer=None,
     progress: bool = True,
+    state_path: Path | None = None,
+    config_hash: str = "",
+    save_every: int = 1000,
 ) -> tuple[TemporalUnet, GaussianDiffusion]:
-    """Returns the EMA noise model. z_bank[n_tasks, n_bank, z_dim] holds contexts per train task."""
+    """Returns the EMA noise model. z_bank[n_tasks, n_bank, z_dim] holds contexts per train task.
+    With `state_path`, checkpoints every `save_every` steps and resumes from there."""
     if not 0.0 <= cfg.beta <= 1.0:
         raise ValueError(f"context dropout beta must be in [0, 1], got {cfg.beta}")
     n_tasks, n_bank, z_dim = z_bank.shape
@@ -76,8 +82,10 @@ def train_diffusion(
     mask = first_state_mask(cfg.horizon, obs_dim, act_dim).to(device)
     weights = loss_weights(cfg.horizon, obs_dim, act_dim, cfg.action_weight).to(device)
     z_bank = z_bank.to(device)
-    bar = tqdm(range(cfg.steps), desc="train diffusion", disable=not progress, mininterval=1.0)
-    for step in bar:
+    bar = tqdm(total=cfg.steps, desc="train diffusion", disable=not progress, mininterval=1.0)
+    state = TrainingState(state_path, config_hash, {"model": model, "ema": ema.model}, {"opt": opt}, {"gen": generator})
+
+    def step_fn(step: int) -> None:
         tasks = torch.randint(0, n_tasks, (cfg.batch_size,), generator=generator)
         x0 = plans.sample(tasks, 1, generator)[:, 0].to(device)
         z = z_bank[tasks.to(device), torch.randint(0, n_bank, (cfg.batch_size,), generator=generator).to(device)]
@@ -95,4 +103,7 @@ def train_diffusion(
             bar.set_postfix(loss=f"{loss.item():.4f}")
             if writer is not None:
                 writer.add_scalar("diffusion/loss", loss.item(), step)
+
+    run_steps(cfg.steps, state, save_every, step_fn, bar)
+    bar.close()
     return ema.model, diffusion

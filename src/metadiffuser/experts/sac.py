@@ -37,6 +37,7 @@ from metadiffuser.envs.base import Task
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.experts.actor import SquashedGaussianActor, load_actor, save_actor
 from metadiffuser.experts.store import WEIGHTS_DIR, shipped_path
+from metadiffuser.resume import load_optimizer, optimizer_tensors
 from metadiffuser.runtime import resolve_device, tb_writer
 
 
@@ -127,25 +128,6 @@ def evaluate_policy(family: MujocoFamily, policy, seed: int = 777) -> float:
 
 
 # --------------------------------------------------------------------------- training state
-def _optimizer_tensors(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list]:
-    sd = opt.state_dict()
-    tensors = {}
-    for pid, st in sd["state"].items():
-        for k, v in st.items():
-            tensors[f"{prefix}.state.{pid}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
-    return tensors, sd["param_groups"]
-
-
-def _load_optimizer(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], groups: list) -> None:
-    state: dict[int, dict] = {}
-    head = f"{prefix}.state."
-    for key, v in tensors.items():
-        if key.startswith(head):
-            pid, k = key[len(head) :].split(".", 1)
-            state.setdefault(int(pid), {})[k] = v
-    opt.load_state_dict({"state": state, "param_groups": groups})
-
-
 def _ent_optimizer(model):
     return model.ent_coef_optimizer
 
@@ -154,7 +136,7 @@ def save_train_state(path: Path, model, cfg: ExpertConfig) -> None:
     tensors = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
     groups = {}
     for name, opt in (("actor_opt", model.actor.optimizer), ("critic_opt", model.critic.optimizer), ("ent_opt", _ent_optimizer(model))):
-        t, g = _optimizer_tensors(name, opt)
+        t, g = optimizer_tensors(name, opt)
         tensors.update(t)
         groups[name] = g
     tensors["log_ent_coef"] = model.log_ent_coef.detach()
@@ -181,9 +163,9 @@ def load_train_state(path: Path, model, cfg: ExpertConfig) -> int:
         raise ValueError(f"{path} was written by another expert config; use another --out or the same settings")
     model.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("policy.")})
     groups = meta["param_groups"]
-    _load_optimizer("actor_opt", model.actor.optimizer, tensors, groups["actor_opt"])
-    _load_optimizer("critic_opt", model.critic.optimizer, tensors, groups["critic_opt"])
-    _load_optimizer("ent_opt", _ent_optimizer(model), tensors, groups["ent_opt"])
+    load_optimizer("actor_opt", model.actor.optimizer, tensors, groups["actor_opt"])
+    load_optimizer("critic_opt", model.critic.optimizer, tensors, groups["critic_opt"])
+    load_optimizer("ent_opt", _ent_optimizer(model), tensors, groups["ent_opt"])
     with torch.no_grad():
         model.log_ent_coef.copy_(tensors["log_ent_coef"])
     rb = model.replay_buffer
@@ -268,9 +250,16 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
                 bar.set_postfix(ret=f"{ret:.1f}")
                 log(f"[expert] {cfg.env} step {n}: eval return {ret:.2f} ({(n - start) / (time.time() - t0):.0f} steps/s)")
 
-    model.learn(total_timesteps=cfg.steps - start, callback=Monitor(), reset_num_timesteps=False)
-    bar.close()
-    writer.close()
+    try:
+        model.learn(total_timesteps=cfg.steps - start, callback=Monitor(), reset_num_timesteps=False)
+    except KeyboardInterrupt:
+        # the step in flight may not have reached the replay buffer yet; everything before it has
+        save_train_state(state_path, model, cfg)
+        log(f"[expert] interrupted at step {model.num_timesteps}; saved, rerun the same command to resume")
+        raise
+    finally:
+        bar.close()
+        writer.close()
     return out
 
 

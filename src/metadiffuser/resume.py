@@ -1,0 +1,138 @@
+"""Periodic training-state checkpoints, so a killed training loop continues where it stopped.
+
+A state file holds, as safetensors tensors + JSON metadata (nothing pickled): module weights,
+optimiser states, the states of the explicit torch generators and of torch's global RNG, and
+the number of finished steps. Restoring all of them makes the resumed loop draw the same
+batches and noise as an uninterrupted one, so on CPU it ends bit-identical.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from metadiffuser.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+
+
+def optimizer_tensors(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list]:
+    """An optimiser's per-parameter state as flat tensors, and its param_groups (JSON-able)."""
+    sd = opt.state_dict()
+    tensors = {}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            tensors[f"{prefix}.state.{pid}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    return tensors, sd["param_groups"]
+
+
+def load_optimizer(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], groups: list) -> None:
+    state: dict[int, dict] = {}
+    head = f"{prefix}.state."
+    for key, v in tensors.items():
+        if key.startswith(head):
+            pid, k = key[len(head) :].split(".", 1)
+            state.setdefault(int(pid), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": groups})
+
+
+class TrainingState:
+    """Saves and restores one training loop's state at `path` (kind `train-state`, tagged with
+    the config hash of the run, so a state from another config is never resumed)."""
+
+    def __init__(self, path: Path | None, config_hash: str, modules: dict, optimizers: dict, generators: dict):
+        self.path = Path(path) if path is not None else None
+        self.config_hash = config_hash
+        self.modules, self.optimizers, self.generators = modules, optimizers, generators
+
+    def save(self, step: int, extra: dict | None = None) -> None:
+        if self.path is None:
+            return
+        tensors: dict[str, torch.Tensor] = {}
+        groups = {}
+        for name, m in self.modules.items():
+            tensors.update({f"module.{name}.{k}": v for k, v in m.state_dict().items()})
+        for name, opt in self.optimizers.items():
+            t, g = optimizer_tensors(f"optim.{name}", opt)
+            tensors.update(t)
+            groups[name] = g
+        for name, g in self.generators.items():
+            tensors[f"rng.{name}"] = g.get_state()
+        tensors["rng.__global__"] = torch.get_rng_state()
+        meta = {"kind": "train-state", "config_hash": self.config_hash, "step": int(step), "param_groups": groups, **(extra or {})}
+        save_checkpoint(self.path, tensors, meta)
+
+    def load(self) -> int:
+        """Restore the saved state if there is one; returns the number of finished steps (0 if none)."""
+        if self.path is None or not self.path.exists():
+            return 0
+        try:
+            tensors, meta = load_checkpoint(self.path, "train-state", self.config_hash)
+        except CheckpointError as e:
+            raise CheckpointError(f"cannot resume: {e}. Delete {self.path} to start this stage afresh") from None
+        for name, m in self.modules.items():
+            head = f"module.{name}."
+            m.load_state_dict({k[len(head) :]: v for k, v in tensors.items() if k.startswith(head)})
+        for name, opt in self.optimizers.items():
+            load_optimizer(f"optim.{name}", opt, tensors, meta["param_groups"][name])
+        for name, g in self.generators.items():
+            g.set_state(tensors[f"rng.{name}"])
+        torch.set_rng_state(tensors["rng.__global__"])
+        return int(meta["step"])
+
+    def clear(self) -> None:
+        if self.path is not None:
+            clear_state(self.path)
+
+
+def clear_state(path: Path) -> None:
+    """Remove a training state (once the stage's final checkpoint is written, or to start afresh)."""
+    Path(path).unlink(missing_ok=True)
+    Path(path).with_suffix(".json").unlink(missing_ok=True)
+
+
+class StopRequest:
+    """Turns Ctrl-C (SIGINT) into a request the training loop honours at the next step boundary,
+    where the state is consistent: it saves and then raises KeyboardInterrupt."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def __enter__(self) -> StopRequest:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:  # a second Ctrl-C stops at once
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+def run_steps(total: int, state: TrainingState, save_every: int, step_fn, bar=None) -> None:
+    """Run `step_fn(step)` for the steps not yet done, checkpointing every `save_every` steps
+    and on Ctrl-C; the state file is left in place until the caller clears it."""
+    start = state.load()
+    if bar is not None:
+        bar.reset(total=total)
+        bar.update(start)
+    with StopRequest() as stop:
+        for step in range(start, total):
+            step_fn(step)
+            if bar is not None:
+                bar.update(1)
+            done = step + 1
+            if stop.requested:
+                state.save(done)
+                raise KeyboardInterrupt(f"stopped after step {done}; state saved to {state.path}")
+            if save_every > 0 and done % save_every == 0 and done < total:
+                state.save(done)

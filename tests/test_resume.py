@@ -1,0 +1,88 @@
+"""A training loop stopped part-way and resumed from its state file ends bit-identical to an
+uninterrupted one (CPU), and a state from another config is refused."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from metadiffuser.checkpoint import CheckpointError
+from metadiffuser.config import make_config
+from metadiffuser.context.pretrain import pretrain_context
+from metadiffuser.data.prepare import Ragged
+from metadiffuser.diffusion.train import train_diffusion
+
+OBS, ACT = 3, 2
+
+
+class Boom(RuntimeError):
+    pass
+
+
+class StopAt:
+    """A TensorBoard stand-in that kills the loop when asked to log a given step."""
+
+    def __init__(self, step: int | None):
+        self.step = step
+
+    def add_scalar(self, tag, value, step):
+        if step == self.step:
+            raise Boom(step)
+
+
+def _ragged(rng, n, shape):
+    return Ragged.from_list([rng.standard_normal((20, *shape)).astype(np.float32) for _ in range(n)])
+
+
+def _context_run(tmp_path, stop=None, cfg=None):
+    rng = np.random.default_rng(0)
+    c = cfg or dataclasses.replace(make_config("point-robot", "quick").context, steps=120, h=2)
+    windows, trans = _ragged(rng, 4, (c.h, 2 * OBS + ACT + 1)), _ragged(rng, 4, (2 * OBS + ACT + 1,))
+    torch.manual_seed(1)
+    gen = torch.Generator().manual_seed(5)
+    return pretrain_context(
+        c, windows, trans, OBS, ACT, gen, torch.device("cpu"), StopAt(stop), False, tmp_path / "ctx.state.safetensors", "hash-a", 50
+    )
+
+
+def test_context_pretraining_resumes_bit_identical(tmp_path):
+    full = _context_run(tmp_path / "full")
+    with pytest.raises(Boom):
+        _context_run(tmp_path / "cut", stop=100)  # dies in step 100: the state of step 100 survives
+    assert (tmp_path / "cut" / "ctx.state.safetensors").exists()
+    resumed = _context_run(tmp_path / "cut")
+    for (k, a), (_, b) in zip(full.state_dict().items(), resumed.state_dict().items()):
+        assert torch.equal(a, b), k
+
+
+def test_diffusion_training_resumes_bit_identical(tmp_path):
+    d = dataclasses.replace(make_config("point-robot", "quick").diffusion, steps=120, horizon=4)
+    rng = np.random.default_rng(0)
+    plans = _ragged(rng, 3, (4, OBS + ACT))
+    z_bank = torch.from_numpy(rng.standard_normal((3, 4, 8)).astype(np.float32))
+
+    def go(sub, stop=None):
+        torch.manual_seed(1)
+        gen = torch.Generator().manual_seed(5)
+        model, _ = train_diffusion(d, plans, z_bank, OBS, ACT, gen, torch.device("cpu"), StopAt(stop), False, tmp_path / sub / "s.safetensors", "h", 50)
+        return model
+
+    full = go("full")
+    with pytest.raises(Boom):
+        go("cut", stop=100)
+    resumed = go("cut")
+    for (k, a), (_, b) in zip(full.state_dict().items(), resumed.state_dict().items()):
+        assert torch.equal(a, b), k
+
+
+def test_state_of_another_config_is_refused(tmp_path):
+    with pytest.raises(Boom):
+        _context_run(tmp_path, stop=100)
+    rng = np.random.default_rng(0)
+    c = dataclasses.replace(make_config("point-robot", "quick").context, steps=120, h=2)
+    windows, trans = _ragged(rng, 4, (c.h, 2 * OBS + ACT + 1)), _ragged(rng, 4, (2 * OBS + ACT + 1,))
+    with pytest.raises(CheckpointError, match="cannot resume"):
+        pretrain_context(c, windows, trans, OBS, ACT, torch.Generator(), torch.device("cpu"), None, False, tmp_path / "ctx.state.safetensors", "hash-b", 50)
