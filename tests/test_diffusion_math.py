@@ -79,13 +79,52 @@ def test_ddim_timesteps():
     assert len(ks) == 10 and ks[0] == 19 and ks[-1] == 0 and ks == sorted(ks, reverse=True)
 
 
-@pytest.mark.parametrize("solver", ["ddpm", "ddim"])
+@pytest.mark.parametrize("solver", ["ddpm", "ddim", "dpm++2m"])
 def test_perfect_denoiser_recovers_the_data_point(solver):
     """With a model that always predicts the true x0, both solvers must return it."""
     target = torch.tensor([[[1.0, -2.0], [0.5, 0.25]]])
     d = GaussianDiffusion(10)
     out = sample(lambda x, k: target.expand_as(x), d, torch.zeros(3, 2, 2), torch.zeros(2, 2), SolverOptions(solver, sample_steps=5))
     assert torch.allclose(out, target.expand(3, 2, 2), atol=1e-5)
+
+
+def _gaussian_denoiser(d: GaussianDiffusion, mu: float, s: float):
+    """The exact E[x0 | x_k] when x0 ~ N(mu, s^2): the ideal x0-predicting model."""
+
+    def fn(x, k):
+        ab = d.alpha_bar[k].reshape(-1, *([1] * (x.dim() - 1)))
+        return mu + ab.sqrt() * s**2 / (ab * s**2 + 1 - ab) * (x - ab.sqrt() * mu)
+
+    return fn
+
+
+def test_deterministic_solvers_follow_the_probability_flow_ode():
+    """For Gaussian data the ODE from x_K to x_0 is linear and known; DDIM (eta 0) and
+    DPM-Solver++(2M) must approach it as steps grow, and DPM-Solver++ faster."""
+    mu, s = 0.7, 0.3
+    d = GaussianDiffusion(100, "linear")
+    abK = d.alpha_bar[-1]
+    xK = torch.linspace(-2.5, 2.5, 11).reshape(11, 1, 1)
+    exact = mu + s / (abK * s**2 + 1 - abK).sqrt() * (xK - abK.sqrt() * mu)
+    fn = _gaussian_denoiser(d, mu, s)
+    err = {}
+    for solver in ("ddim", "dpm++2m"):
+        for n in (5, 10, 50):
+            out = sample(fn, d, torch.zeros_like(xK), torch.zeros(1, 1), SolverOptions(solver, sample_steps=n), x_init=xK)
+            err[solver, n] = float((out - exact).abs().max())
+    for solver in ("ddim", "dpm++2m"):
+        assert err[solver, 50] < err[solver, 10] < err[solver, 5]
+    assert err["dpm++2m", 10] < 0.5 * err["ddim", 10]
+    assert err["dpm++2m", 10] < 0.05  # (0.040 measured; DDIM-10: 0.27)
+
+
+def test_ddim_eta_one_matches_ddpm_posterior_variance():
+    """DDIM's sigma at eta = 1 over consecutive steps is the DDPM posterior std."""
+    d = GaussianDiffusion(20)
+    k, kn = 10, 9
+    ab, abn = d.alpha_bar[k], d.alpha_bar[kn]
+    sigma = ((1 - abn) / (1 - ab) * (1 - ab / abn)).sqrt()
+    assert torch.allclose(sigma**2, d.post_var[k], rtol=1e-5)
 
 
 def test_pin_overwrites_only_masked_entries():

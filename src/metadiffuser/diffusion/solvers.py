@@ -1,4 +1,4 @@
-"""Reverse-process solvers: DDPM (ancestral) and DDIM, with guides plugged in.
+"""Reverse-process solvers: DDPM (ancestral), DDIM (with eta) and DPM-Solver++(2M), with guides plugged in.
 
 `sample` runs one reverse chain. `denoise_fn(x, k)` gives the network output (already
 combined by classifier-free guidance); the solver converts it to (x0_hat, eps_hat), lets the
@@ -16,13 +16,13 @@ import torch
 from metadiffuser.diffusion.guidance import Guide
 from metadiffuser.diffusion.process import GaussianDiffusion, pin
 
-SOLVERS = ("ddpm", "ddim")
+SOLVERS = ("ddpm", "ddim", "dpm++2m")
 
 
 @dataclass(frozen=True)
 class SolverOptions:
     solver: str = "ddpm"
-    sample_steps: int | None = None  # DDIM: number of steps (None = all K); DDPM always uses K
+    sample_steps: int | None = None  # DDIM / DPM-Solver++: number of steps (None = all K); DDPM always uses K
     eta: float = 0.0  # DDIM stochasticity (0 = deterministic)
     temperature: float = 1.0  # scale of the sampling noise (Decision Diffuser's hard-coded 0.5, made explicit)
     clip_denoised: float | None = None  # clamp x0_hat to [-c, c] (normalised units)
@@ -61,6 +61,31 @@ def _randn(shape: torch.Size, device: torch.device, generator: torch.Generator |
     return torch.randn(shape, device=generator.device, generator=generator).to(device)
 
 
+def _log_snr_half(ab: torch.Tensor) -> torch.Tensor:
+    """lambda = log(alpha / sigma) with alpha = sqrt(ab), sigma = sqrt(1 - ab)."""
+    return 0.5 * (torch.log(ab) - torch.log1p(-ab))
+
+
+def dpm_solver_2m_step(
+    x: torch.Tensor, x0: torch.Tensor, x0_prev: torch.Tensor | None, h_prev: torch.Tensor | None, ab_t: torch.Tensor, ab_next: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One DPM-Solver++(2M) step (Lu et al. 2022, data-prediction form) from ab_t to ab_next:
+
+        x_next = (sigma_next / sigma_t) x - alpha_next (e^{-h} - 1) D,   h = lambda_next - lambda_t
+        D = x0                                            (first step)
+        D = (1 + 1/(2r)) x0 - 1/(2r) x0_prev, r = h_prev / h   (afterwards)
+
+    Returns x_next and h (the next step's h_prev)."""
+    h = _log_snr_half(ab_next) - _log_snr_half(ab_t)
+    if x0_prev is None or h_prev is None:
+        d = x0
+    else:
+        r = h_prev / h
+        d = (1 + 1 / (2 * r)) * x0 - (1 / (2 * r)) * x0_prev
+    ratio = ((1 - ab_next) / (1 - ab_t)).sqrt()
+    return ratio * x - ab_next.sqrt() * torch.expm1(-h) * d, h
+
+
 def sample(
     denoise_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     diffusion: GaussianDiffusion,
@@ -79,6 +104,7 @@ def sample(
     ks = timesteps(diffusion, opts)
     ab = diffusion.alpha_bar.to(device)
     free = 1 - mask
+    x0_prev, h_prev = None, None  # DPM-Solver++(2M) keeps the previous data prediction
     for i, k in enumerate(ks):
         kt = torch.full((x.shape[0],), k, device=device, dtype=torch.long)
         x0, eps = diffusion.split(denoise_fn(x, kt), x, kt)
@@ -102,9 +128,12 @@ def sample(
         if opts.solver == "ddpm":
             mean, var = diffusion.posterior(x0, x, kt)
             x = mean + opts.temperature * var.sqrt() * noise
-        else:
+        elif opts.solver == "ddim":
             ab_next = ab[k_next]
             sigma = opts.eta * ((1 - ab_next) / (1 - ab[k]) * (1 - ab[k] / ab_next)).clamp(min=0).sqrt()
             x = ab_next.sqrt() * x0 + (1 - ab_next - sigma**2).clamp(min=0).sqrt() * eps + opts.temperature * sigma * noise
+        else:
+            x, h_prev = dpm_solver_2m_step(x, x0, x0_prev, h_prev, ab[k], ab[k_next])
+            x0_prev = x0
         x = pin(x, cond, mask)
     return x

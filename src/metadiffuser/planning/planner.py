@@ -25,6 +25,7 @@ def solver_options(cfg: PlannerConfig) -> SolverOptions:
     return SolverOptions(
         solver=cfg.solver,
         sample_steps=cfg.sample_steps,
+        eta=cfg.eta,
         temperature=cfg.temperature,
         clip_denoised=cfg.clip_denoised,
         guide_scale=cfg.guide_scale,
