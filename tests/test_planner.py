@@ -47,3 +47,49 @@ def test_udiffuser_ignores_the_context():
     a1 = p.act(obs, torch.randn(2, 8), torch.Generator().manual_seed(0))
     a2 = p.act(obs, 100 * torch.randn(2, 8), torch.Generator().manual_seed(0))
     assert np.array_equal(a1, a2) and p.guide is None
+
+
+def test_warm_start_timesteps_and_level():
+    from metadiffuser.diffusion.solvers import SolverOptions, timesteps
+
+    d = GaussianDiffusion(20)
+    assert timesteps(d, SolverOptions("ddpm"), k_start=5) == [5, 4, 3, 2, 1, 0]
+    ks = timesteps(d, SolverOptions("ddim", sample_steps=10), k_start=9)
+    assert ks[0] == 9 and ks[-1] == 0 and len(ks) == 5  # half the grid lies below level 9
+    p = _planner(replan_from=0.6)
+    assert p.warm_level() == 2  # round(0.6 * 5) - 1
+    assert _planner().warm_level() is None
+
+
+def test_warm_start_shifts_the_previous_plan_and_keeps_the_state_pinned():
+    p = _planner(replan_from=0.4)
+    prev = torch.arange(2 * 4 * 4, dtype=torch.float32).reshape(2, 4, 4)
+    x, k = p.warm_init(prev, torch.Generator().manual_seed(0))
+    ab = p.diffusion.alpha_bar[k]
+    shifted = torch.cat([prev[:, 1:], prev[:, -1:]], dim=1)
+    noise = torch.randn(prev.shape, generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(x, ab.sqrt() * shifted + (1 - ab).sqrt() * noise)
+    obs = np.array([[0.2, -0.4], [1.0, 0.5]], dtype=np.float32)
+    plans, _ = p.plan(obs, torch.randn(2, 8), torch.Generator().manual_seed(0), previous=prev)
+    assert np.allclose(p.norms.obs.unnormalize(plans[:, :, 0, :2].numpy()), obs[:, None, :], atol=1e-6)
+
+
+def test_replanning_policy_feeds_back_the_executed_plan():
+    from metadiffuser.planning.planner import ReplanningPolicy
+
+    p = _planner(replan_from=0.4)
+    seen = []
+    original = p.plan
+
+    def spy(obs, z, generator=None, previous=None):
+        seen.append(None if previous is None else previous.clone())
+        return original(obs, z, generator, previous)
+
+    p.plan = spy
+    pol = ReplanningPolicy(p, torch.randn(3, 8), torch.Generator().manual_seed(0))
+    obs = np.zeros((3, 2), dtype=np.float32)
+    pol(obs, np.arange(3))
+    first = pol.plans.clone()
+    pol(obs[[0, 2]], np.array([0, 2]))  # env 1 has ended
+    assert seen[0] is None and torch.equal(seen[1], first[[0, 2]])
+    assert torch.equal(pol.plans[1], first[1])

@@ -68,6 +68,7 @@ class PlannerConfig:
     solver: Literal["ddpm", "ddim", "dpm++2m"] = "ddpm"
     sample_steps: int | None = None  # DDIM / DPM-Solver++ steps (None: all K)
     eta: float = 0.0  # DDIM stochasticity (0: deterministic, 1: DDPM-like)
+    replan_from: float = 0.0  # warm start: re-noise the previous plan to this fraction of K and denoise from there (0: off)
     omega: float = 1.2  # classifier-free guidance weight
     guide_scale: float = 1.0  # scale of the dual guide (0: no classifier guidance)
     lam: float = 0.5  # lambda, weight of the dynamics guide relative to the reward guide

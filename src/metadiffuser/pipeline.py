@@ -35,8 +35,8 @@ from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.diffusion.train import build_unet, train_diffusion
 from metadiffuser.envs import get_family
 from metadiffuser.evaluation.report import SUMMARY_COLUMNS, csv_table, make_record, markdown_table, summarize, write_results
-from metadiffuser.evaluation.rollout import infer_contexts, oracle_policy, run_episodes
-from metadiffuser.planning.planner import Planner
+from metadiffuser.evaluation.rollout import TimedPolicy, infer_contexts, oracle_policy, run_episodes
+from metadiffuser.planning.planner import Planner, ReplanningPolicy
 from metadiffuser.resume import clear_state
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads, tb_writer
 
@@ -278,18 +278,9 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
         gen = seed_everything(10_000 + seed)
         for q in cfg.eval.warm_starts:
             z = infer_contexts(planner.context, warm[q], planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
-            z_env = z.repeat_interleave(E, dim=0)
-            timer = {"calls": 0, "seconds": 0.0}
-
-            def policy(obs, idx, z_env=z_env, timer=timer):
-                t0 = time.perf_counter()
-                a = planner.act(obs, z_env[torch.as_tensor(idx)], gen)
-                timer["seconds"] += time.perf_counter() - t0
-                timer["calls"] += 1
-                return a
-
+            policy = TimedPolicy(ReplanningPolicy(planner, z.repeat_interleave(E, dim=0), gen))
             rets = run_episodes(family, test, policy, E, seed=1000 * seed, desc=f"eval seed {seed} {q}" if progress else None)
-            ms = 1000 * timer["seconds"] / max(timer["calls"], 1)
+            ms = policy.ms_per_call
             rec = make_record(cfg.env, method, q, seed, rets, oracle, ms_per_step=ms, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner))
             records.append(rec)
             log(f"[evaluate] seed {seed} {q:>6}: {rec['mean_return']:.3f} +- {rec['std_return']:.3f} (oracle {rec['oracle_return']:.3f}), {ms:.1f} ms/step")

@@ -42,14 +42,21 @@ class SolverOptions:
             raise ValueError(f"guide_on must be 'x0' or 'xk', got {self.guide_on!r}")
 
 
-def timesteps(diffusion: GaussianDiffusion, opts: SolverOptions) -> list[int]:
-    """Descending diffusion indices the solver visits."""
+def timesteps(diffusion: GaussianDiffusion, opts: SolverOptions, k_start: int | None = None) -> list[int]:
+    """Descending diffusion indices the solver visits, starting at `k_start` (default K - 1).
+
+    A warm start (k_start < K - 1) visits the same grid's indices below k_start, with the
+    fraction of `sample_steps` that falls there (at least one)."""
     K = diffusion.K
+    top = K - 1 if k_start is None else int(k_start)
+    if not 0 <= top <= K - 1:
+        raise ValueError(f"k_start must be in [0, {K - 1}], got {k_start}")
     if opts.solver == "ddpm" or opts.sample_steps is None or opts.sample_steps >= K:
-        return list(range(K - 1, -1, -1))
+        return list(range(top, -1, -1))
     if opts.sample_steps < 1:
         raise ValueError(f"sample_steps must be >= 1, got {opts.sample_steps}")
-    ks = torch.linspace(K - 1, 0, opts.sample_steps).round().long().tolist()
+    n = max(1, round(opts.sample_steps * (top + 1) / K))
+    ks = torch.linspace(top, 0, n).round().long().tolist() if n > 1 else [top]
     return sorted(set(ks), reverse=True)
 
 
@@ -96,12 +103,16 @@ def sample(
     z: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
     x_init: torch.Tensor | None = None,
+    k_start: int | None = None,
 ) -> torch.Tensor:
-    """x0 of shape cond.shape, pinned to `cond` where `mask` is 1."""
+    """x0 of shape cond.shape, pinned to `cond` where `mask` is 1.
+
+    `x_init` is the starting x at level `k_start` (default: pure noise at K - 1); a warm start
+    passes a previous plan re-noised to an intermediate level."""
     device = cond.device
     x = x_init if x_init is not None else _randn(cond.shape, device, generator)
     x = pin(x, cond, mask)
-    ks = timesteps(diffusion, opts)
+    ks = timesteps(diffusion, opts, k_start)
     ab = diffusion.alpha_bar.to(device)
     free = 1 - mask
     x0_prev, h_prev = None, None  # DPM-Solver++(2M) keeps the previous data prediction

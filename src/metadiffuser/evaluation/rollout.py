@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -45,6 +46,25 @@ def run_episodes(
     for env in envs:
         env.close()
     return returns.reshape(len(tasks), E)
+
+
+class TimedPolicy:
+    """A BatchPolicy that measures its own wall time per call (one call = one env step of
+    every active episode)."""
+
+    def __init__(self, policy: BatchPolicy):
+        self.policy, self.calls, self.seconds = policy, 0, 0.0
+
+    def __call__(self, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        a = self.policy(obs, idx)
+        self.seconds += time.perf_counter() - t0
+        self.calls += 1
+        return a
+
+    @property
+    def ms_per_call(self) -> float:
+        return 1000 * self.seconds / max(self.calls, 1)
 
 
 def oracle_policy(family: TaskFamily, tasks: list[Task], episodes_per_task: int) -> BatchPolicy:

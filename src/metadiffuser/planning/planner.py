@@ -74,9 +74,30 @@ class Planner:
 
         return fn
 
+    def warm_level(self) -> int | None:
+        """The diffusion level a warm-started re-plan restarts from (None: warm start off)."""
+        f = self.cfg.replan_from
+        if f <= 0:
+            return None
+        return min(self.diffusion.K - 1, max(0, round(f * self.diffusion.K) - 1))
+
+    def warm_init(self, previous: torch.Tensor, generator: torch.Generator | None) -> tuple[torch.Tensor, int]:
+        """The previous plans [N*C, H, D] shifted one step ahead (last row repeated) and
+        re-noised to `warm_level()`: where a re-plan starts instead of pure noise."""
+        k = self.warm_level()
+        shifted = torch.cat([previous[:, 1:], previous[:, -1:]], dim=1)
+        kt = torch.full((shifted.shape[0],), k, dtype=torch.long, device=shifted.device)
+        noise = torch.randn(shifted.shape, generator=generator, device=generator.device if generator is not None else shifted.device)
+        return self.diffusion.q_sample(shifted, kt, noise.to(shifted.device)), k
+
     @torch.no_grad()
-    def plan(self, obs: np.ndarray, z: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised plans [N, C, H, D] and their predicted returns [N, C]."""
+    def plan(
+        self, obs: np.ndarray, z: torch.Tensor, generator: torch.Generator | None = None, previous: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised plans [N, C, H, D] and their predicted returns [N, C].
+
+        `previous` [N, H, D]: each episode's last executed plan; with `replan_from > 0` every
+        candidate starts from it (shifted and re-noised) instead of from pure noise."""
         obs = np.asarray(obs, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
             raise ValueError(f"planner expects observations [N, {self.obs_dim}], got {obs.shape}")
@@ -88,13 +109,44 @@ class Planner:
         cond = torch.zeros(N * C, H, D, device=self.device)
         cond[:, 0, : self.obs_dim] = s0.repeat_interleave(C, dim=0)
         zz = z.to(self.device).repeat_interleave(C, dim=0)
-        x = sample(self.denoiser(zz), self.diffusion, cond, self.mask, self.opts, self.guide, zz, generator)
+        x_init, k_start = None, None
+        if previous is not None and self.warm_level() is not None:
+            if previous.shape != (N, H, D):
+                raise ValueError(f"previous plans must have shape {(N, H, D)}, got {tuple(previous.shape)}")
+            x_init, k_start = self.warm_init(previous.to(self.device).repeat_interleave(C, dim=0), generator)
+        x = sample(self.denoiser(zz), self.diffusion, cond, self.mask, self.opts, self.guide, zz, generator, x_init, k_start)
         scores = self.scorer.objective(x, zz) if self.conditional else torch.zeros(x.shape[0], device=x.device)
         return x.reshape(N, C, H, D), scores.reshape(N, C)
 
     def act(self, obs: np.ndarray, z: torch.Tensor, generator: torch.Generator | None = None) -> np.ndarray:
         """[N, act_dim] actions in the env's units: the first action of each best plan."""
-        plans, scores = self.plan(obs, z, generator)
-        best = scores.argmax(dim=1)
-        a0 = plans[torch.arange(plans.shape[0]), best, 0, self.obs_dim :]
-        return np.clip(self.norms.act.unnormalize(a0.cpu().numpy()), -1.0, 1.0)
+        return self.act_and_plan(obs, z, generator)[0]
+
+    def act_and_plan(
+        self, obs: np.ndarray, z: torch.Tensor, generator: torch.Generator | None = None, previous: torch.Tensor | None = None
+    ) -> tuple[np.ndarray, torch.Tensor]:
+        """Actions [N, act_dim] and the executed (best) plans [N, H, D], normalised."""
+        plans, scores = self.plan(obs, z, generator, previous)
+        best = plans[torch.arange(plans.shape[0]), scores.argmax(dim=1)]
+        a0 = best[:, 0, self.obs_dim :]
+        return np.clip(self.norms.act.unnormalize(a0.cpu().numpy()), -1.0, 1.0), best
+
+
+class ReplanningPolicy:
+    """Receding-horizon control over parallel episodes that remembers each episode's last
+    plan, so that `replan_from > 0` warm-starts every re-plan from it (env indices as in
+    `run_episodes`; the first step of an episode always plans from noise)."""
+
+    def __init__(self, planner: Planner, z_env: torch.Tensor, generator: torch.Generator | None = None):
+        self.planner, self.z_env, self.generator = planner, z_env, generator
+        self.plans: torch.Tensor | None = None
+
+    def __call__(self, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        idx_t = torch.as_tensor(np.asarray(idx), dtype=torch.long)
+        warm = self.planner.warm_level() is not None and self.plans is not None
+        previous = self.plans[idx_t] if warm else None
+        actions, best = self.planner.act_and_plan(obs, self.z_env[idx_t], self.generator, previous)
+        if self.plans is None:
+            self.plans = torch.zeros(len(self.z_env), *best.shape[1:], device=best.device)
+        self.plans[idx_t] = best
+        return actions
