@@ -3,6 +3,7 @@
     metadiffuser run [--env point-robot] [--preset cpu] [--out DIR] [--force] [CONFIG FLAGS]
     metadiffuser collect|pretrain|train|evaluate --out DIR [CONFIG FLAGS]
     metadiffuser report RUN_DIR [RUN_DIR ...] [--tag TAG]
+    metadiffuser bench --out DIR [--settings ddpm ddim:10 dpm++2m:5 ddim:10:warm0.3 ...] [--tag T]
     metadiffuser expert train --env cheetah-vel [--out DIR] [--steps N ...]   (MuJoCo families)
     metadiffuser expert export --out DIR     (copy the chosen expert + medium to the shipped weights)
 
@@ -109,6 +110,38 @@ def report_main(argv: list[str]) -> int:
     return 0
 
 
+def bench_main(argv: list[str]) -> int:
+    from metadiffuser.evaluation.bench import bench_table, run_bench, training_steps_per_second, write_bench
+    from metadiffuser.runtime import set_threads
+
+    p = argparse.ArgumentParser(prog="metadiffuser bench", description="planning latency and return per solver setting of a trained run")
+    p.add_argument("--out", type=Path, required=True, help="the run directory")
+    p.add_argument(
+        "--settings",
+        nargs="+",
+        default=["ddpm", "ddim:10", "ddim:5", "dpm++2m:10", "dpm++2m:5", "ddim:10:warm0.3"],
+        help="solver[:steps][:warmF] (F: re-plan from F*K, the previous plan re-noised)",
+    )
+    p.add_argument("--base", default=None, help="the setting speed-ups are relative to (default: the first)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warm-start", default="expert", help="warm-start data quality of the contexts")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per test task (default: the run's)")
+    p.add_argument("--train-steps", type=int, default=30, help="diffusion training steps timed for throughput (0: skip)")
+    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--tag", default="")
+    args = p.parse_args(argv)
+    set_threads(args.threads)
+    rows = run_bench(args.out, args.settings, args.seed, args.warm_start, args.episodes)
+    cfg = pipeline.load_config(pipeline.RunDir(args.out))
+    tps = training_steps_per_second(cfg, pipeline.RunDir(args.out), args.seed, args.train_steps) if args.train_steps > 0 else float("nan")
+    extra = {"base": args.base or args.settings[0], "train_steps_per_s": tps, "warm_start": args.warm_start, "seed": args.seed,
+             "episodes": args.episodes or cfg.eval.episodes_per_task}
+    path = write_bench(args.out, rows, extra, args.tag)
+    print(bench_table(rows, extra["base"]))
+    print(f"\n{tps:.1f} diffusion training steps/s; written to {path}")
+    return 0
+
+
 def expert_main(argv: list[str]) -> int:
     from metadiffuser.experts.sac import ExpertConfig, default_expert_config, export_expert, train_expert
 
@@ -145,13 +178,15 @@ def main(argv: list[str] | None = None) -> int:
             return report_main(rest)
         if cmd == "expert":
             return expert_main(rest)
+        if cmd == "bench":
+            return bench_main(rest)
     except (ValueError, FileNotFoundError) as e:  # DatasetError, CheckpointError are ValueErrors
         print(f"metadiffuser {cmd}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"metadiffuser {cmd}: interrupted; finished stages and saved checkpoints are kept", file=sys.stderr)
         return 130
-    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report', 'expert'))}", file=sys.stderr)
+    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report', 'bench', 'expert'))}", file=sys.stderr)
     return 2
 
 

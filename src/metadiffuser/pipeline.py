@@ -277,15 +277,22 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
         planner = load_planner(cfg, run, seed, device)
         gen = seed_everything(10_000 + seed)
         for q in cfg.eval.warm_starts:
-            z = infer_contexts(planner.context, warm[q], planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
-            policy = TimedPolicy(ReplanningPolicy(planner, z.repeat_interleave(E, dim=0), gen))
-            rets = run_episodes(family, test, policy, E, seed=1000 * seed, desc=f"eval seed {seed} {q}" if progress else None)
-            ms = policy.ms_per_call
+            rets, ms = meta_test(cfg, family, planner, warm[q], seed, gen, desc=f"eval seed {seed} {q}" if progress else None)
             rec = make_record(cfg.env, method, q, seed, rets, oracle, ms_per_step=ms, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner))
             records.append(rec)
             log(f"[evaluate] seed {seed} {q:>6}: {rec['mean_return']:.3f} +- {rec['std_return']:.3f} (oracle {rec['oracle_return']:.3f}), {ms:.1f} ms/step")
     write_report(cfg, run, records, tag)
     return records
+
+
+def meta_test(cfg: Config, family, planner: Planner, warm: list, seed: int, gen: torch.Generator, desc: str | None = None) -> tuple[np.ndarray, float]:
+    """Returns [n_test, E] of `planner` on the test tasks with contexts from the `warm` datasets,
+    and its milliseconds per env step (all episodes in one batch)."""
+    E = cfg.eval.episodes_per_task
+    z = infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
+    policy = TimedPolicy(ReplanningPolicy(planner, z.repeat_interleave(E, dim=0), gen))
+    rets = run_episodes(family, family.test_tasks(), policy, E, seed=1000 * seed, desc=desc)
+    return rets, policy.ms_per_call
 
 
 def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -> str:

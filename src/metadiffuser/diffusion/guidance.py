@@ -26,6 +26,14 @@ class Guide(Protocol):
     def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor: ...
 
 
+def ascent_gradient(objective, x: torch.Tensor, z: torch.Tensor | None) -> torch.Tensor:
+    """d/dx of sum_b objective(x, z)[b]: one backward pass (plans are independent)."""
+    with torch.enable_grad():
+        x = x.detach().requires_grad_(True)
+        (g,) = torch.autograd.grad(objective(x, z).sum(), x)
+    return g
+
+
 def _split_plan(x: torch.Tensor, obs_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     return x[..., :obs_dim], x[..., obs_dim:]
 
@@ -41,11 +49,12 @@ class RewardGuide:
         zz = z[:, None, :].expand(-1, x.shape[1], -1)
         return self.reward(s, a, zz).sum(dim=1)
 
+    def ascent_objective(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """What this guide climbs, per plan: weight * J."""
+        return self.weight * self.objective(x, z)
+
     def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
-        with torch.enable_grad():
-            x = x.detach().requires_grad_(True)
-            (g,) = torch.autograd.grad(self.objective(x, z).sum(), x)
-        return self.weight * g
+        return ascent_gradient(self.ascent_objective, x, z)
 
 
 class DynamicsGuide:
@@ -61,21 +70,29 @@ class DynamicsGuide:
         pred = self.dynamics(s[:, :-1], a[:, :-1], zz)
         return (s[:, 1:] - pred).pow(2).sum(dim=(1, 2))
 
+    def ascent_objective(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """What this guide climbs, per plan: -weight * zeta (it lowers zeta)."""
+        return -self.weight * self.objective(x, z)
+
     def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
-        with torch.enable_grad():
-            x = x.detach().requires_grad_(True)
-            (g,) = torch.autograd.grad(self.objective(x, z).sum(), x)
-        return -self.weight * g
+        return ascent_gradient(self.ascent_objective, x, z)
 
 
 class SumGuide:
-    """Several guides acting together: their directions add."""
+    """Several guides acting together: their directions add. Guides that expose an
+    `ascent_objective` are differentiated together, in one backward pass."""
 
     def __init__(self, guides: list[Guide]):
         self.guides = list(guides)
+        self._joint = [g for g in self.guides if hasattr(g, "ascent_objective")]
+        self._other = [g for g in self.guides if not hasattr(g, "ascent_objective")]
+
+    def ascent_objective(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return sum(g.ascent_objective(x, z) for g in self._joint)
 
     def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
-        return sum(g.gradient(x, z, k) for g in self.guides)
+        g = ascent_gradient(self.ascent_objective, x, z) if self._joint else torch.zeros_like(x)
+        return g + sum((o.gradient(x, z, k) for o in self._other), torch.zeros_like(x))
 
 
 def dual_guide(reward: RewardModel, dynamics: DynamicsModel, obs_dim: int, lam: float) -> Guide:

@@ -28,6 +28,16 @@ def make_record(env: str, method: str, warm_start: str, seed: int, returns: np.n
     }
 
 
+def fraction_of_oracle(mean: float, oracle: float) -> float:
+    """mean / oracle for positive returns; oracle / mean for negative ones (the paper's
+    Cheetah-Vel: 32.4 / 45.9 = 0.71); nan where the signs make it meaningless."""
+    if oracle > 0:
+        return mean / oracle
+    if oracle < 0 and mean < 0:
+        return oracle / mean
+    return float("nan")
+
+
 def write_results(path: Path, records: list[dict]) -> None:
     Path(path).write_text(json.dumps(records, indent=2))
 
@@ -63,7 +73,7 @@ def summarize(records: list[dict], label_keys: tuple[str, ...] = ("env", "method
                 "std_return": var**0.5,
                 "seed_std": float(m.std()),
                 "oracle_return": oracle,
-                "fraction_of_oracle": mean / oracle if oracle > 0 else oracle / mean if mean < 0 else float("nan"),
+                "fraction_of_oracle": fraction_of_oracle(mean, oracle),
             }
         )
     return rows

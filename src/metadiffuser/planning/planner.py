@@ -58,6 +58,17 @@ class Planner:
         use_guide = conditional and cfg.guide_scale != 0
         self.guide: Guide | None = dual_guide(context.reward, context.dynamics, obs_dim, cfg.lam) if use_guide else None
 
+    def with_config(self, cfg: PlannerConfig) -> Planner:
+        """The same trained models planning with other settings (solver, steps, omega, ...)."""
+        return Planner(self.model, self.diffusion, self.norms, self.context, cfg, self.obs_dim, self.act_dim, self.conditional)
+
+    def network_calls_per_plan(self, warm: bool = True) -> int:
+        """Noise-model evaluations one plan needs (CFG's two branches share one batched call);
+        with `warm`, a warm-started re-plan's (every step after an episode's first)."""
+        from metadiffuser.diffusion.solvers import timesteps
+
+        return len(timesteps(self.diffusion, self.opts, self.warm_level() if warm else None))
+
     def denoiser(self, z: torch.Tensor):
         """x, k -> network output, with classifier-free guidance folded in."""
         omega = self.cfg.omega

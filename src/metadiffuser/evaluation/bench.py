@@ -1,0 +1,134 @@
+"""`metadiffuser bench`: planning latency and return per solver setting, the planner's overhead
+over its bare network calls, and training throughput, for one trained run.
+
+Every setting reuses the run's trained models; only the planner's solver, number of steps and
+warm start change. Returns are measured on the test tasks with one warm-start quality, as a
+fraction of the Oracle's return on the same tasks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from metadiffuser import pipeline
+from metadiffuser.config import PlannerConfig
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.evaluation.report import fraction_of_oracle
+from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
+from metadiffuser.planning.planner import Planner
+from metadiffuser.runtime import resolve_device, seed_everything
+
+
+def parse_setting(text: str) -> dict:
+    """'ddim:10', 'dpm++2m:5', 'ddpm' or 'ddim:10:warm0.3' -> planner overrides."""
+    parts = text.split(":")
+    out: dict = {"solver": parts[0], "sample_steps": None, "replan_from": 0.0}
+    for p in parts[1:]:
+        if p.startswith("warm"):
+            out["replan_from"] = float(p[4:])
+        elif p != "all":
+            out["sample_steps"] = int(p)
+    PlannerConfig(**{k: v for k, v in out.items()})  # validates the solver name
+    return out
+
+
+def network_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
+    """Milliseconds of the bare noise-model calls one planning step needs, on the same batch."""
+    C = planner.cfg.n_candidates
+    B = n_envs * C * (2 if planner.conditional and planner.cfg.omega != 1.0 else 1)
+    H, D = planner.model.horizon, planner.obs_dim + planner.act_dim
+    x, k = torch.randn(B, H, D, device=planner.device), torch.zeros(B, dtype=torch.long, device=planner.device)
+    z = torch.randn(B, planner.model.context_dim, device=planner.device) if planner.conditional else None
+    calls = planner.network_calls_per_plan()
+    with torch.no_grad():
+        planner.model(x, k, z)
+        t0 = time.perf_counter()
+        for _ in range(repeats * calls):
+            planner.model(x, k, z)
+    return 1000 * (time.perf_counter() - t0) / repeats
+
+
+def training_steps_per_second(cfg, run: pipeline.RunDir, seed: int, steps: int = 30) -> float:
+    """Diffusion training throughput with the run's config (fresh weights, the run's data)."""
+    from metadiffuser.diffusion.train import train_diffusion
+
+    device = resolve_device(cfg.device)
+    context, norms = pipeline.load_context(cfg, run, seed, device)
+    family, tasks, by_q = pipeline._train_data(cfg, run)
+    from metadiffuser.data.prepare import plan_arrays
+
+    plans = plan_arrays(by_q["expert"], norms, cfg.diffusion.horizon, family.obs_dim)
+    z_bank = torch.randn(len(tasks), 4, cfg.context.z_dim)
+    d = dataclasses.replace(cfg.diffusion, steps=steps)
+    t0 = time.perf_counter()
+    train_diffusion(d, plans, z_bank, family.obs_dim, family.act_dim, torch.Generator().manual_seed(0), device, None, False)
+    return steps / (time.perf_counter() - t0)
+
+
+def run_bench(run_dir: Path, settings: list[str], seed: int = 0, warm_start: str = "expert", episodes: int | None = None, log=print) -> list[dict]:
+    run = pipeline.RunDir(run_dir)
+    cfg = pipeline.load_config(run)
+    if episodes is not None:
+        cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, episodes_per_task=episodes))
+    family = pipeline.family_of(cfg)
+    test = family.test_tasks()
+    E = cfg.eval.episodes_per_task
+    device = resolve_device(cfg.device)
+    base = pipeline.load_planner(cfg, run, seed, device)
+    warm = load_datasets(run.data, family, test, warm_start)
+    oracle = float(run_episodes(family, test, oracle_policy(family, test, E), E, seed=0).mean())
+    rows = []
+    for text in settings:
+        over = parse_setting(text)
+        planner = base.with_config(dataclasses.replace(cfg.planner, **over))
+        gen = seed_everything(10_000 + seed)
+        rets, ms = pipeline.meta_test(cfg, family, planner, warm, seed, gen)
+        net = network_ms(planner, len(test) * E)
+        row = {
+            "setting": text,
+            **over,
+            "network_calls": planner.network_calls_per_plan(),
+            "mean_return": float(rets.mean()),
+            "std_return": float(rets.std()),
+            "oracle_return": oracle,
+            "fraction_of_oracle": fraction_of_oracle(float(rets.mean()), oracle),
+            "ms_per_step": ms,
+            "network_ms_per_step": net,
+            "overhead": ms / net - 1,
+        }
+        rows.append(row)
+        log(f"[bench] {text:>14}: return {row['mean_return']:.3f} ({row['fraction_of_oracle']:.3f} of oracle), {ms:.1f} ms/step, overhead {100 * row['overhead']:.0f}%")
+    return rows
+
+
+def bench_table(rows: list[dict], base: str | None = None) -> str:
+    """Markdown: each setting's return and latency, and its speed-up and return relative to `base`."""
+    ref = next((r for r in rows if r["setting"] == base), rows[0]) if rows else None
+    lines = [
+        "| setting | network calls | return | fraction of oracle | ms / env step | network ms | overhead | speed-up | return vs base |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['setting']} | {r['network_calls']} | {r['mean_return']:.3f} +- {r['std_return']:.3f} | {r['fraction_of_oracle']:.3f} "
+            f"| {r['ms_per_step']:.1f} | {r['network_ms_per_step']:.1f} | {100 * r['overhead']:.0f}% "
+            f"| {ref['ms_per_step'] / r['ms_per_step']:.1f}x | {r['fraction_of_oracle'] / ref['fraction_of_oracle']:.3f} |"
+        )
+    return "\n".join(lines)
+
+
+def write_bench(run_dir: Path, rows: list[dict], extra: dict, tag: str = "") -> Path:
+    suffix = f"-{tag}" if tag else ""
+    path = Path(run_dir) / f"bench{suffix}.md"
+    (Path(run_dir) / f"bench{suffix}.json").write_text(json.dumps({"rows": rows, **extra}, indent=2))
+    text = f"# Planner benchmark: {run_dir}\n\n{bench_table(rows, extra.get('base'))}\n\n"
+    text += f"torch threads {torch.get_num_threads()}; {extra.get('train_steps_per_s', float('nan')):.1f} diffusion training steps/s.\n"
+    text += f"Warm-start data: {extra.get('warm_start')}; seed {extra.get('seed')}; {extra.get('episodes')} episodes per test task.\n"
+    path.write_text(text)
+    return path
+
