@@ -93,3 +93,23 @@ def test_replanning_policy_feeds_back_the_executed_plan():
     pol(obs[[0, 2]], np.array([0, 2]))  # env 1 has ended
     assert seen[0] is None and torch.equal(seen[1], first[[0, 2]])
     assert torch.equal(pol.plans[1], first[1])
+
+
+def test_bench_settings_parse_and_table():
+    import pytest
+
+    from metadiffuser.evaluation.bench import bench_table, parse_setting
+
+    assert parse_setting("ddpm") == {"solver": "ddpm", "sample_steps": None, "replan_from": 0.0}
+    assert parse_setting("dpm++2m:5:warm0.5") == {"solver": "dpm++2m", "sample_steps": 5, "replan_from": 0.5}
+    with pytest.raises(ValueError, match="unknown solver"):
+        from metadiffuser.planning.planner import solver_options
+        from metadiffuser.config import PlannerConfig
+
+        solver_options(PlannerConfig(**{**parse_setting("ddpm"), "solver": "euler"}))
+    rows = [
+        {"setting": s, "network_calls": c, "mean_return": r, "std_return": 0.1, "fraction_of_oracle": f, "ms_per_step": ms, "network_ms_per_step": ms / 2, "overhead": 1.0}
+        for s, c, r, f, ms in (("ddpm", 20, -4.0, 0.9, 100.0), ("ddim:5", 5, -4.2, 0.85, 25.0))
+    ]
+    table = bench_table(rows, "ddpm")
+    assert "| ddim:5 | 5 |" in table and "4.0x" in table and "0.944" in table

@@ -16,6 +16,11 @@ from typing import Literal
 PRESETS = ("quick", "cpu", "paper")
 
 
+# Fields added after runs already existed, with the value that means "as before": at that value
+# they are left out of checkpoint hashes and stored settings, so older runs stay valid.
+LATE_FIELDS: dict[str, dict] = {"data": {"experts_dir": ""}}
+
+
 @dataclass(frozen=True)
 class DataConfig:
     episodes_per_task: int = 50  # expert training episodes per train task
@@ -103,10 +108,17 @@ class Config:
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
 
+    def section(self, name: str) -> dict:
+        """One section as a dict, without late-added fields that sit at their neutral value."""
+        d = dataclasses.asdict(getattr(self, name))
+        for key, neutral in LATE_FIELDS.get(name, {}).items():
+            if d.get(key) == neutral:
+                d.pop(key)
+        return d
+
     def section_hash(self, *names: str) -> str:
         """Hash of the named sections plus the env: a checkpoint records what it was trained with."""
-        d = self.to_json()
-        blob = json.dumps({"env": self.env, **{n: d[n] for n in names}}, sort_keys=True)
+        blob = json.dumps({"env": self.env, **{n: self.section(n) for n in names}}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

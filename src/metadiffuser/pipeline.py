@@ -131,7 +131,7 @@ def method_name(cfg: Config) -> str:
 # --------------------------------------------------------------------------- collect
 def collect(cfg: Config, run: RunDir, force: bool = False, log=print) -> None:
     family = family_of(cfg)
-    settings = {"family": family.describe(), "data": asdict(cfg.data)}
+    settings = {"family": family.describe(), "data": cfg.section("data")}
     index = read_index(run.data)
     if index is not None and index.get("settings") == settings and not force:
         log(f"[collect] datasets in {run.data} match the config; skipping")
