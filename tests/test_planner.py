@@ -103,10 +103,7 @@ def test_bench_settings_parse_and_table():
     assert parse_setting("ddpm") == {"solver": "ddpm", "sample_steps": None, "replan_from": 0.0}
     assert parse_setting("dpm++2m:5:warm0.5") == {"solver": "dpm++2m", "sample_steps": 5, "replan_from": 0.5}
     with pytest.raises(ValueError, match="unknown solver"):
-        from metadiffuser.planning.planner import solver_options
-        from metadiffuser.config import PlannerConfig
-
-        solver_options(PlannerConfig(**{**parse_setting("ddpm"), "solver": "euler"}))
+        parse_setting("euler:5")
     rows = [
         {"setting": s, "network_calls": c, "mean_return": r, "std_return": 0.1, "fraction_of_oracle": f, "ms_per_step": ms, "network_ms_per_step": ms / 2, "overhead": 1.0}
         for s, c, r, f, ms in (("ddpm", 20, -4.0, 0.9, 100.0), ("ddim:5", 5, -4.2, 0.85, 25.0))

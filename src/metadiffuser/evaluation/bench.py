@@ -20,7 +20,7 @@ from metadiffuser.config import PlannerConfig
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
-from metadiffuser.planning.planner import Planner
+from metadiffuser.planning.planner import Planner, solver_options
 from metadiffuser.runtime import resolve_device, seed_everything
 
 
@@ -33,7 +33,7 @@ def parse_setting(text: str) -> dict:
             out["replan_from"] = float(p[4:])
         elif p != "all":
             out["sample_steps"] = int(p)
-    PlannerConfig(**{k: v for k, v in out.items()})  # validates the solver name
+    solver_options(PlannerConfig(**out))  # an unknown solver fails here, before any work
     return out
 
 
