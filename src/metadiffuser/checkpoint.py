@@ -21,16 +21,22 @@ class CheckpointError(ValueError):
     pass
 
 
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write via a temporary file and a rename: a kill leaves the old file or the new one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp), metadata={"meta": json.dumps(meta)})
     os.replace(tmp, path)
-    side = path.with_suffix(".json")
-    tmp_side = side.with_name(side.name + ".tmp")
-    tmp_side.write_text(json.dumps(meta, indent=2))
-    os.replace(tmp_side, side)
+    atomic_write_text(path.with_suffix(".json"), json.dumps(meta, indent=2))
 
 
 def read_meta(path: Path) -> dict:

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from metadiffuser.checkpoint import CheckpointError, load_checkpoint, load_module, module_tensors, save_checkpoint
+from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, load_module, module_tensors, save_checkpoint
 from metadiffuser.config import Config, config_from_json
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import encode_task_windows, pretrain_context
@@ -41,9 +41,8 @@ from metadiffuser.resume import clear_state
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads, tb_writer
 
 CONTEXT_SECTIONS = ("data", "context")
-RUNTIME_KEYS = ("seeds", "threads", "device")  # may change between invocations of one run
+RUNTIME_KEYS = ("seeds", "threads", "device", "save_every")  # may change between invocations of one run
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
-SAVE_EVERY = 1000  # training steps between resumable checkpoints of a stage in progress
 
 
 class RunDir:
@@ -101,10 +100,7 @@ def save_config(run: RunDir, cfg: Config, force: bool = False) -> None:
                 f"{run.root} already holds a run with another config (differs in: {', '.join(diff)}); "
                 "use a new --out, `evaluate --tag` for planner settings, or --force to overwrite"
             )
-    run.root.mkdir(parents=True, exist_ok=True)
-    tmp = run.config.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(cfg.to_json(), indent=2))
-    tmp.replace(run.config)
+    atomic_write_text(run.config, json.dumps(cfg.to_json(), indent=2))
 
 
 def load_config(run: RunDir) -> Config:
@@ -182,7 +178,7 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
     state = run.state(seed, "context")
     if force:
         clear_state(state)
-    model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, SAVE_EVERY)
+    model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every)
     writer.close()
     meta = {
         "kind": "context",
@@ -234,7 +230,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     state = run.state(seed, "diffusion")
     if force:
         clear_state(state)
-    model, _ = train_diffusion(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, SAVE_EVERY)
+    model, _ = train_diffusion(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every)
     writer.close()
     meta = {
         "kind": "diffusion",
@@ -300,7 +296,7 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
     write_results(rpath, records)
     rows = summarize(records)
     table = markdown_table(rows, SUMMARY_COLUMNS)
-    cpath.write_text(csv_table(rows, SUMMARY_COLUMNS))
+    atomic_write_text(cpath, csv_table(rows, SUMMARY_COLUMNS))
     ms = np.mean([r["ms_per_step"] for r in records])
     text = (
         f"# MetaDiffuser results: {cfg.env}{' (' + tag + ')' if tag else ''}\n\n"
@@ -309,7 +305,7 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
         f"{table}\n\nPlanner: {cfg.planner.solver}, {ms:.1f} ms per env step (all test episodes in one batch).\n\n"
         f"Config: `config.json` in this folder; per-record planner settings in `{rpath.name}`.\n"
     )
-    mpath.write_text(text)
+    atomic_write_text(mpath, text)
     return table
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.data.episodes import QUALITIES, DatasetError, Episode, TaskDataset
 from metadiffuser.envs.base import Task, TaskFamily
 
@@ -45,9 +46,7 @@ def _minari_root(root: Path) -> Iterator[None]:
 
 
 def _write_json_atomic(path: Path, obj: object) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(obj, indent=2))
 
 
 def read_index(root: Path) -> dict | None:

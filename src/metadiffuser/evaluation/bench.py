@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 
 from metadiffuser import pipeline
+from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import PlannerConfig
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.evaluation.report import fraction_of_oracle
@@ -125,10 +126,10 @@ def bench_table(rows: list[dict], base: str | None = None) -> str:
 def write_bench(run_dir: Path, rows: list[dict], extra: dict, tag: str = "") -> Path:
     suffix = f"-{tag}" if tag else ""
     path = Path(run_dir) / f"bench{suffix}.md"
-    (Path(run_dir) / f"bench{suffix}.json").write_text(json.dumps({"rows": rows, **extra}, indent=2))
+    atomic_write_text(Path(run_dir) / f"bench{suffix}.json", json.dumps({"rows": rows, **extra}, indent=2))
     text = f"# Planner benchmark: {run_dir}\n\n{bench_table(rows, extra.get('base'))}\n\n"
     text += f"torch threads {torch.get_num_threads()}; {extra.get('train_steps_per_s', float('nan')):.1f} diffusion training steps/s.\n"
     text += f"Warm-start data: {extra.get('warm_start')}; seed {extra.get('seed')}; {extra.get('episodes')} episodes per test task.\n"
-    path.write_text(text)
+    atomic_write_text(path, text)
     return path
 

@@ -39,7 +39,9 @@ def fraction_of_oracle(mean: float, oracle: float) -> float:
 
 
 def write_results(path: Path, records: list[dict]) -> None:
-    Path(path).write_text(json.dumps(records, indent=2))
+    from metadiffuser.checkpoint import atomic_write_text
+
+    atomic_write_text(Path(path), json.dumps(records, indent=2))
 
 
 def read_results(path: Path) -> list[dict]:

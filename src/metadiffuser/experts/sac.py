@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from metadiffuser.checkpoint import load_checkpoint, save_checkpoint
+from metadiffuser.checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
 from metadiffuser.data.collect import rollout
 from metadiffuser.data.policies import ExpertPolicy, RandomPolicy
 from metadiffuser.envs import get_family
@@ -197,7 +197,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
     cfg_path = out / "expert_config.json"
     if cfg_path.exists() and {k: v for k, v in json.loads(cfg_path.read_text()).items() if k not in RESUMABLE_KEYS} != cfg.identity():
         raise ValueError(f"{out} holds an expert run with another config ({cfg_path}); use another --out")
-    cfg_path.write_text(json.dumps(cfg.to_json(), indent=2))
+    atomic_write_text(cfg_path, json.dumps(cfg.to_json(), indent=2))
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
@@ -269,10 +269,15 @@ def read_progress(out: Path) -> list[dict]:
     if not path.exists():
         raise FileNotFoundError(f"no progress.jsonl in {out}: train the expert first (`metadiffuser expert train`)")
     recs = {}
-    for line in path.read_text().splitlines():
-        if line.strip():
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    for i, line in enumerate(lines):
+        try:
             r = json.loads(line)
-            recs[r["step"]] = r  # a resumed run may repeat a step; the last line wins
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:  # a kill during the append: the last line may be cut short
+                break
+            raise ValueError(f"{path}: line {i + 1} is not JSON") from None
+        recs[r["step"]] = r  # a resumed run may repeat a step; the last line wins
     return [recs[k] for k in sorted(recs)]
 
 
