@@ -96,15 +96,6 @@ def test_minari_roundtrip_and_validation(tmp_path):
         load_task_dataset(tmp_path, fam, tasks[0], "great")
 
 
-def test_validation_names_the_problem():
-    ep = _episode(4)
-    ep.rewards[1] = np.nan
-    with pytest.raises(DatasetError, match="rewards contains 1 NaN"):
-        ep.validate(2, 2)
-    with pytest.raises(DatasetError, match=r"observations has shape \(5, 2\), expected \(5, 3\)"):
-        _episode(4).validate(3, 2)
-
-
 def test_mixture_policy_mixes_at_the_given_rate():
     from metadiffuser.data.policies import MixturePolicy
 

@@ -110,6 +110,14 @@ def make_behaviour_policies(family: TaskFamily, train: list[Task], data_cfg, see
 
 
 def collect_task(family: TaskFamily, task: Task, quality: str, policy: Policy, n_episodes: int, seed: int) -> TaskDataset:
-    ds = TaskDataset(task, quality, rollout(family, task, policy, n_episodes, seed))
+    """`n_episodes` episodes of at least two steps (a policy that falls at once is re-rolled
+    with the next seeds; a one-step episode is not valid data, see Episode.validate)."""
+    episodes = [e for e in rollout(family, task, policy, n_episodes, seed) if len(e) >= 2]
+    for attempt in range(1, 20):
+        if len(episodes) >= n_episodes:
+            break
+        more = rollout(family, task, policy, n_episodes, seed + 7919 * attempt)
+        episodes += [e for e in more if len(e) >= 2]
+    ds = TaskDataset(task, quality, episodes[:n_episodes])
     ds.validate(family.obs_dim, family.act_dim)
     return ds

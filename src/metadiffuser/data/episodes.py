@@ -43,6 +43,17 @@ class Episode:
         }
         if T == 0:
             raise DatasetError(f"{where}: empty episode")
+        if T == 1:
+            raise DatasetError(f"{where}: a one-step episode (no window of two transitions fits; drop it or merge it)")
+        for name in ("observations", "actions", "rewards"):
+            arr = getattr(self, name)
+            if not isinstance(arr, np.ndarray) or not np.issubdtype(arr.dtype, np.floating):
+                kind = arr.dtype if isinstance(arr, np.ndarray) else type(arr).__name__
+                raise DatasetError(f"{where}: {name} must be a float array, got {kind}")
+        for name in ("terminations", "truncations"):
+            arr = getattr(self, name)
+            if not isinstance(arr, np.ndarray) or arr.dtype != bool:
+                raise DatasetError(f"{where}: {name} must be a bool array, got {getattr(arr, 'dtype', type(arr).__name__)}")
         for name, (got, want) in shapes.items():
             if tuple(got) != want:
                 raise DatasetError(f"{where}: {name} has shape {tuple(got)}, expected {want}")

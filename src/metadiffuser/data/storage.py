@@ -50,6 +50,7 @@ def _write_json_atomic(path: Path, obj: object) -> None:
 
 
 def read_index(root: Path) -> dict | None:
+    _recover(Path(root))
     path = Path(root) / INDEX
     if not path.exists():
         return None
@@ -123,18 +124,38 @@ def read_minari(path: Path) -> list[Episode]:
 
 
 def save_collection(root: Path, family: TaskFamily, datasets: list[TaskDataset], settings: dict, extra: dict | None = None) -> None:
-    """Write every dataset, then the index (last, atomically: an interrupted collect leaves no index)."""
+    """Write every dataset and the index into `<root>.partial`, then swap it in for `root`.
+
+    Until the swap a kill leaves the previous collection untouched; during it (two renames)
+    the previous one waits in `<root>.old` and is put back by the next `read_index`."""
     root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
+    partial, old = root.with_name(root.name + ".partial"), root.with_name(root.name + ".old")
+    if partial.exists():
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True)
     entries = []
     for ds in datasets:
-        did = write_minari(root, family, ds)
+        did = write_minari(partial, family, ds)
         entries.append(
             {"id": did, "task": ds.task.index, "quality": ds.quality, "episodes": len(ds.episodes), "steps": ds.n_steps, "mean_return": ds.mean_return}
         )
     tasks = {str(ds.task.index): ds.task.params.tolist() for ds in datasets}
     index = {"family": family.describe(), "settings": settings, **(extra or {}), "tasks": tasks, "datasets": entries}
-    _write_json_atomic(root / INDEX, index)
+    _write_json_atomic(partial / INDEX, index)
+    _recover(root)
+    if old.exists():
+        shutil.rmtree(old)
+    if root.exists():
+        os.replace(root, old)
+    os.replace(partial, root)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _recover(root: Path) -> None:
+    """Put back a collection left in `<root>.old` by a kill between save_collection's renames."""
+    old = root.with_name(root.name + ".old")
+    if old.exists() and not root.exists():
+        os.replace(old, root)
 
 
 def load_task_dataset(root: Path, family: TaskFamily, task: Task, quality: str) -> TaskDataset:
@@ -152,8 +173,12 @@ def load_task_dataset(root: Path, family: TaskFamily, task: Task, quality: str) 
         raise DatasetError(f"{root} has no data for task {task.index} of {family.name}")
     if not np.allclose(stored, task.params):
         raise DatasetError(f"{root}: task {task.index} was collected with params {stored}, but the family now gives {task.params.tolist()}")
-    ds = TaskDataset(task, quality, read_minari(root / dataset_id(family.name, task.index, quality)))
-    ds.validate(family.obs_dim, family.act_dim)
+    path = root / dataset_id(family.name, task.index, quality)
+    ds = TaskDataset(task, quality, read_minari(path))
+    try:
+        ds.validate(family.obs_dim, family.act_dim)
+    except DatasetError as e:
+        raise DatasetError(f"{path}: {e}") from None
     return ds
 
 
@@ -164,7 +189,10 @@ def load_datasets(root: Path, family: TaskFamily, tasks: list[Task], quality: st
 def import_minari(src: Path, root: Path, family: TaskFamily, task: Task, quality: str) -> TaskDataset:
     """Bring your own data: copy an external Minari dataset in as `task`'s `quality` data."""
     ds = TaskDataset(task, quality, read_minari(Path(src)))
-    ds.validate(family.obs_dim, family.act_dim)
+    try:
+        ds.validate(family.obs_dim, family.act_dim)
+    except DatasetError as e:
+        raise DatasetError(f"{src} cannot be {family.name} data: {e}") from None
     index = read_index(Path(root)) or {"family": family.describe(), "settings": {"imported": True}, "tasks": {}, "datasets": []}
     did = write_minari(Path(root), family, ds)
     index["tasks"][str(task.index)] = task.params.tolist()
