@@ -1,0 +1,78 @@
+"""SIGKILL during training, at several points, then resume: the final weights equal those of an
+uninterrupted run, and every file in the run directory stays readable."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file
+
+from metadiffuser.cli import main
+
+STEPS = ["--context.steps", "240", "--diffusion.steps", "240", "--save_every", "20", "--threads", "1"]
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-c", "import sys; from metadiffuser.cli import main; sys.exit(main(sys.argv[1:]))", *args]
+
+
+def _kill_during(cmd: list[str], state: Path, rng: np.random.Generator, kills: int) -> int:
+    """Start `cmd`, SIGKILL it a random moment after its state file next changes, `kills`
+    times; then let it finish. Returns how many kills landed while it was still running."""
+    landed = 0
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    for _ in range(kills):
+        before = state.stat().st_mtime_ns if state.exists() else 0
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        deadline = time.time() + 60
+        while time.time() < deadline and proc.poll() is None:
+            if state.exists() and state.stat().st_mtime_ns != before:
+                break
+            time.sleep(0.01)
+        time.sleep(float(rng.uniform(0.0, 0.25)))
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            landed += 1
+        proc.wait()
+    assert subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env).returncode == 0
+    return landed
+
+
+def _all_files_readable(root: Path) -> None:
+    """Every checkpoint and JSON file parses (a kill mid-write leaves at most a stray *.tmp)."""
+    import json
+
+    for p in root.rglob("*.safetensors"):
+        load_file(str(p))
+    for p in root.rglob("*.json"):
+        json.loads(p.read_text())
+
+
+def test_sigkill_at_random_points_then_resume_is_bit_identical(tmp_path):
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    assert main(["collect", "--preset", "quick", "--out", str(ref), "--quiet", *STEPS]) == 0
+    shutil.copytree(ref, cut)
+    for stage in ("pretrain", "train"):
+        assert main([stage, "--out", str(ref), "--quiet", *STEPS]) == 0
+    rng = np.random.default_rng(0)
+    landed = 0
+    for stage, kills in (("pretrain", 2), ("train", 4)):
+        name = "context" if stage == "pretrain" else "diffusion"
+        state = cut / "seed_0" / f"{name}.state.safetensors"
+        landed += _kill_during(_cli(stage, "--out", str(cut), "--quiet", *STEPS), state, rng, kills)
+        assert not state.exists()  # cleared once the stage's checkpoint is written
+    assert landed >= 5
+    for name in ("context", "diffusion"):
+        a, b = load_file(str(ref / "seed_0" / f"{name}.safetensors")), load_file(str(cut / "seed_0" / f"{name}.safetensors"))
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), (name, k)
+    _all_files_readable(cut)
