@@ -3,6 +3,8 @@
 import json
 import time
 
+import torch
+
 from metadiffuser.cli import main
 from metadiffuser.evaluation.report import RECORD_KEYS
 
@@ -21,14 +23,31 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
         assert set(RECORD_KEYS) <= set(r) and r["method"] == "metadiffuser" and r["episodes"] == 10
     assert "| point-robot | metadiffuser | expert |" in capsys.readouterr().out
 
+    first = (out / "results.json").read_bytes()
     # a second run resumes: every stage is found and skipped
     assert main(["run", "--out", str(out), "--quiet"]) == 0
+    assert (out / "results.json").read_bytes() == first  # evaluation is deterministic too
     log = capsys.readouterr().out
     assert "[collect] datasets" in log and "skipping" in log and "[train] " in log
 
     # stage subcommands read the run's config; planner flags go to a tagged report
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "lam0", "--planner.lam", "0"]) == 0
     assert (out / "results-lam0.json").exists()
+
+
+def test_same_seed_same_everything(tmp_path):
+    """Two runs from scratch with one config and seed: identical datasets, weights and results.json."""
+    from safetensors.torch import load_file
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        assert main(["run", "--preset", "quick", "--out", str(out), "--quiet", "--eval.warm_starts", "expert", "random"]) == 0
+    assert (a / "results.json").read_bytes() == (b / "results.json").read_bytes()
+    ia, ib = json.loads((a / "data" / "index.json").read_text()), json.loads((b / "data" / "index.json").read_text())
+    assert ia == ib
+    for name in ("context", "diffusion"):
+        ta, tb = load_file(str(a / "seed_0" / f"{name}.safetensors")), load_file(str(b / "seed_0" / f"{name}.safetensors"))
+        assert all(torch.equal(ta[k], tb[k]) for k in ta)
 
 
 def test_cli_errors_are_clear(tmp_path, capsys):

@@ -73,6 +73,9 @@ class RunDir:
     def tb(self, name: str) -> Path:
         return self.root / "tb" / name
 
+    def timings(self, tag: str = "") -> Path:
+        return self.root / f"timings{'-' + tag if tag else ''}.json"
+
     def results(self, tag: str = "") -> tuple[Path, Path, Path]:
         suffix = f"-{tag}" if tag else ""
         return self.root / f"results{suffix}.json", self.root / f"report{suffix}.md", self.root / f"results{suffix}.csv"
@@ -267,16 +270,19 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
     E = cfg.eval.episodes_per_task
     oracle = run_episodes(family, test, oracle_policy(family, test, E), E, seed=0)
     method = method_name(cfg)
-    records = []
+    records, timings = [], []
     warm = {q: load_datasets(run.data, family, test, q) for q in cfg.eval.warm_starts}
     for seed in cfg.seeds:
         planner = load_planner(cfg, run, seed, device)
         gen = seed_everything(10_000 + seed)
         for q in cfg.eval.warm_starts:
             rets, ms = meta_test(cfg, family, planner, warm[q], seed, gen, desc=f"eval seed {seed} {q}" if progress else None)
-            rec = make_record(cfg.env, method, q, seed, rets, oracle, ms_per_step=ms, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner))
+            rec = make_record(cfg.env, method, q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner))
             records.append(rec)
+            timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms})
             log(f"[evaluate] seed {seed} {q:>6}: {rec['mean_return']:.3f} +- {rec['std_return']:.3f} (oracle {rec['oracle_return']:.3f}), {ms:.1f} ms/step")
+    # wall-clock numbers live apart from the results, so equal seeds give identical results.json
+    atomic_write_text(run.timings(tag), json.dumps(timings, indent=2))
     write_report(cfg, run, records, tag)
     return records
 
@@ -297,7 +303,8 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
     rows = summarize(records)
     table = markdown_table(rows, SUMMARY_COLUMNS)
     atomic_write_text(cpath, csv_table(rows, SUMMARY_COLUMNS))
-    ms = np.mean([r["ms_per_step"] for r in records])
+    timing = json.loads(run.timings(tag).read_text()) if run.timings(tag).exists() else []
+    ms = float(np.mean([t["ms_per_step"] for t in timing])) if timing else float("nan")
     text = (
         f"# MetaDiffuser results: {cfg.env}{' (' + tag + ')' if tag else ''}\n\n"
         f"Preset `{cfg.preset}`, seeds {list(cfg.seeds)}, {cfg.eval.episodes_per_task} episodes per test task "
