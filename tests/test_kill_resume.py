@@ -24,12 +24,13 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-c", "import sys; from metadiffuser.cli import main; sys.exit(main(sys.argv[1:]))", *args]
 
 
-def _kill_during(cmd: list[str], state: Path, rng: np.random.Generator, kills: int) -> int:
-    """Start `cmd`, SIGKILL it a random moment after its state file next changes, `kills`
-    times; then let it finish. Returns how many kills landed while it was still running."""
+def _kill_during(cmd: list[str], state: Path, rng: np.random.Generator, signals: list[int]) -> int:
+    """Start `cmd` and send it each signal a random moment after its state file next changes,
+    restarting it each time; then let it finish. Returns how many signals landed while it was
+    still running. Ctrl-C (SIGINT) must end it cleanly with exit code 130."""
     landed = 0
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    for _ in range(kills):
+    for sig in signals:
         before = state.stat().st_mtime_ns if state.exists() else 0
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         deadline = time.time() + 60
@@ -39,8 +40,10 @@ def _kill_during(cmd: list[str], state: Path, rng: np.random.Generator, kills: i
             time.sleep(0.01)
         time.sleep(float(rng.uniform(0.0, 0.25)))
         if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
+            os.kill(proc.pid, sig)
             landed += 1
+            code = proc.wait()
+            assert code == (130 if sig == signal.SIGINT else -signal.SIGKILL)
         proc.wait()
     assert subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env).returncode == 0
     return landed
@@ -64,7 +67,8 @@ def test_sigkill_at_random_points_then_resume_is_bit_identical(tmp_path):
         assert main([stage, "--out", str(ref), "--quiet", *STEPS]) == 0
     rng = np.random.default_rng(0)
     landed = 0
-    for stage, kills in (("pretrain", 2), ("train", 4)):
+    K, C = signal.SIGKILL, signal.SIGINT
+    for stage, kills in (("pretrain", [K, C]), ("train", [K, K, C, K])):
         name = "context" if stage == "pretrain" else "diffusion"
         state = cut / "seed_0" / f"{name}.state.safetensors"
         landed += _kill_during(_cli(stage, "--out", str(cut), "--quiet", *STEPS), state, rng, kills)

@@ -30,6 +30,27 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     log = capsys.readouterr().out
     assert "[collect] datasets" in log and "skipping" in log and "[train] " in log
 
+    # an evaluation that dies part-way keeps its finished records and ends as if uninterrupted
+    from metadiffuser import pipeline
+
+    real, calls = pipeline.meta_test, {"n": 0}
+
+    def dies_second(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    pipeline.meta_test = dies_second
+    try:
+        assert main(["evaluate", "--out", str(out), "--quiet"]) == 130
+    finally:
+        pipeline.meta_test = real
+    assert (out / "evaluate.partial.json").exists()
+    assert main(["evaluate", "--out", str(out), "--quiet"]) == 0
+    assert "kept from the interrupted evaluation" in capsys.readouterr().out
+    assert (out / "results.json").read_bytes() == first and not (out / "evaluate.partial.json").exists()
+
     # stage subcommands read the run's config; planner flags go to a tagged report
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "lam0", "--planner.lam", "0"]) == 0
     assert (out / "results-lam0.json").exists()

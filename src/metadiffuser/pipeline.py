@@ -272,17 +272,35 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
     method = method_name(cfg)
     records, timings = [], []
     warm = {q: load_datasets(run.data, family, test, q) for q in cfg.eval.warm_starts}
+    # finished (seed, warm-start) evaluations of an interrupted call are kept and skipped
+    partial_path = run.root / f"evaluate{'-' + tag if tag else ''}.partial.json"
+    key = {"eval": asdict(cfg.eval), "planner": asdict(cfg.planner), "hash": cfg.section_hash(*DIFFUSION_SECTIONS)}
+    done = {}
+    if partial_path.exists():
+        partial = json.loads(partial_path.read_text())
+        if partial.get("key") == json.loads(json.dumps(key)):
+            done = {(e["record"]["seed"], e["record"]["warm_start"]): e for e in partial["done"]}
     for seed in cfg.seeds:
-        planner = load_planner(cfg, run, seed, device)
-        gen = seed_everything(10_000 + seed)
+        planner = None
         for q in cfg.eval.warm_starts:
+            if (seed, q) in done:
+                records.append(done[(seed, q)]["record"])
+                timings.append(done[(seed, q)]["timing"])
+                log(f"[evaluate] seed {seed} {q:>6}: kept from the interrupted evaluation")
+                continue
+            if planner is None:
+                planner = load_planner(cfg, run, seed, device)
+            gen = seed_everything(10_000 + 1000 * seed + QUALITIES.index(q))
             rets, ms = meta_test(cfg, family, planner, warm[q], seed, gen, desc=f"eval seed {seed} {q}" if progress else None)
             rec = make_record(cfg.env, method, q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner))
             records.append(rec)
             timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms})
+            done[(seed, q)] = {"record": rec, "timing": timings[-1]}
+            atomic_write_text(partial_path, json.dumps({"key": key, "done": list(done.values())}, indent=2))
             log(f"[evaluate] seed {seed} {q:>6}: {rec['mean_return']:.3f} +- {rec['std_return']:.3f} (oracle {rec['oracle_return']:.3f}), {ms:.1f} ms/step")
     # wall-clock numbers live apart from the results, so equal seeds give identical results.json
     atomic_write_text(run.timings(tag), json.dumps(timings, indent=2))
+    partial_path.unlink(missing_ok=True)
     write_report(cfg, run, records, tag)
     return records
 
