@@ -55,6 +55,13 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "lam0", "--planner.lam", "0"]) == 0
     assert (out / "results-lam0.json").exists()
 
+    # a UDiffuser run reuses the datasets and the context model, and trains only the planner
+    ud = tmp_path / "ud"
+    assert main(["run", "--config", str(out), "--out", str(ud), "--reuse", str(out), "--quiet", "--diffusion.beta", "1"]) == 0
+    log = capsys.readouterr().out
+    assert "[reuse] datasets" in log and "[reuse] context model of seed 0" in log and "[pretrain]" in log and "skipping" in log
+    assert json.loads((ud / "results.json").read_text())[0]["method"] == "udiffuser"
+
 
 def test_same_seed_same_everything(tmp_path):
     """Two runs from scratch with one config and seed: identical datasets, weights and results.json."""

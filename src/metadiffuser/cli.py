@@ -1,6 +1,6 @@
 """`metadiffuser` command line: one subcommand per pipeline stage, and `run` for all of them.
 
-    metadiffuser run [--env point-robot] [--preset cpu] [--out DIR] [--force] [CONFIG FLAGS]
+    metadiffuser run [--env point-robot] [--preset cpu] [--out DIR] [--force] [--reuse RUN] [CONFIG FLAGS]
     metadiffuser collect|pretrain|train|evaluate --out DIR [CONFIG FLAGS]
     metadiffuser report RUN_DIR [RUN_DIR ...] [--tag TAG]
     metadiffuser bench --out DIR [--settings ddpm ddim:10 dpm++2m:5 ddim:10:warm0.3 ...] [--tag T]
@@ -52,6 +52,7 @@ def stage_main(stage: str, argv: list[str]) -> int:
     pre.add_argument("--tag", default="", help="evaluate: write results-<tag>.json instead of results.json")
     pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.add_argument("--config", type=Path, default=None, help="start from this config.json (or run directory) instead of a preset")
+    pre.add_argument("--reuse", type=Path, default=None, help="run: copy datasets and context models from this run where the config matches")
     known, rest = pre.parse_known_args(argv)
     if known.out is None and stage != "run":
         print(f"metadiffuser {stage}: --out DIR (the run directory) is required", file=sys.stderr)
@@ -64,7 +65,7 @@ def stage_main(stage: str, argv: list[str]) -> int:
     run = run or pipeline.RunDir(_default_out(cfg))
     progress = not known.quiet
     if stage == "run":
-        records = pipeline.run_all(cfg, run.root, force=known.force, progress=progress)
+        records = pipeline.run_all(cfg, run.root, force=known.force, progress=progress, reuse=known.reuse)
         print(pipeline.write_report(cfg, run, records))
         print(f"\nrun directory: {run.root}")
         return 0

@@ -334,10 +334,40 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
     return table
 
 
-def run_all(cfg: Config, out: Path, force: bool = False, log=print, progress: bool = True) -> list[dict]:
+def reuse_from(src: Path, run: RunDir, cfg: Config, log=print) -> None:
+    """Copy another run's datasets and context models into `run` where they match this config
+    (data: same collection settings; context: same data + context hash), so that e.g. a
+    UDiffuser or ablation run trains only what differs."""
+    import shutil
+
+    src_run = RunDir(src)
+    if not src_run.config.exists():
+        raise FileNotFoundError(f"--reuse {src}: no run there (no config.json)")
+    index = read_index(src_run.data)
+    settings = {"family": family_of(cfg).describe(), "data": cfg.section("data")}
+    if index is not None and index.get("settings") == settings and read_index(run.data) is None:
+        shutil.copytree(src_run.data, run.data, dirs_exist_ok=True)
+        log(f"[reuse] datasets from {src_run.data}")
+    h = cfg.section_hash(*CONTEXT_SECTIONS)
+    for seed in cfg.seeds:
+        ckpt = src_run.context_ckpt(seed)
+        if ckpt.exists() and not run.context_ckpt(seed).exists():
+            try:
+                load_checkpoint(ckpt, "context", h)
+            except CheckpointError:
+                continue
+            run.seed_dir(seed).mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ckpt, run.context_ckpt(seed))
+            shutil.copy2(ckpt.with_suffix(".json"), run.context_ckpt(seed).with_suffix(".json"))
+            log(f"[reuse] context model of seed {seed} from {ckpt}")
+
+
+def run_all(cfg: Config, out: Path, force: bool = False, log=print, progress: bool = True, reuse: Path | None = None) -> list[dict]:
     run = RunDir(out)
     set_threads(cfg.threads)
     save_config(run, cfg, force=force)
+    if reuse is not None:
+        reuse_from(reuse, run, cfg, log)
     collect(cfg, run, force=force, log=log)
     for seed in cfg.seeds:
         pretrain(cfg, run, seed, force=force, log=log, progress=progress)
