@@ -160,13 +160,14 @@ def _apply_family(cfg: Config, fs: FamilySettings, n_steps: int | None = None) -
     )
 
 
-def _mujoco_cpu(cfg: Config) -> Config:
-    """MuJoCo families on 2 CPU cores: 200-step episodes and 20-32-step plans need a deeper
-    U-Net (three levels) and more steps than Point-Robot, and fewer episodes per task; about
-    an hour per seed here (collect ~5 min, pretrain ~10, train ~35, evaluate ~10)."""
+def _mujoco_cpu(cfg: Config, n_train_tasks: int) -> Config:
+    """MuJoCo families on 2 CPU cores: 200-step episodes and 16-32-step plans need a deeper
+    U-Net (three levels) and more steps than Point-Robot, and fewer episodes per task (20; 100
+    for Cheetah-Dir's two tasks); about an hour per seed here (collect ~5 min, pretrain ~5,
+    train ~35, evaluate ~5-15)."""
     return _replace(
         cfg,
-        data=_replace(cfg.data, episodes_per_task=20, warm_start_episodes=5, expert_noise=0.1),
+        data=_replace(cfg.data, episodes_per_task=20 if n_train_tasks >= 10 else 100, warm_start_episodes=5, expert_noise=0.1),
         context=_replace(cfg.context, steps=6000, max_windows=32, targets_per_task=32),
         diffusion=_replace(cfg.diffusion, dim=32, dim_mults=(1, 2, 4), batch_size=64, steps=30_000, lr=5e-4, ema_start=1000, z_windows=16),
         eval=_replace(cfg.eval, episodes_per_task=3, context_windows=64),
@@ -196,7 +197,7 @@ def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
             cfg = _replace(cfg, context=_replace(cfg.context, h=fs.h), diffusion=_replace(cfg.diffusion, horizon=fs.horizon, dim_mults=(1, 2, 4)))
     elif preset == "cpu":
         if mujoco:
-            cfg = _mujoco_cpu(cfg)
+            cfg = _mujoco_cpu(cfg, len(family.train_tasks()))
             if fs is not None:
                 cfg = _apply_family(cfg, fs, n_steps=20)
     elif preset == "paper":

@@ -1,0 +1,33 @@
+"""The expert and medium policies shipped in the package: they load without SB3 or pickle, are
+small, and rank expert > medium > random in return."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("mujoco")
+
+from metadiffuser.data.collect import rollout  # noqa: E402
+from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
+from metadiffuser.envs import get_family  # noqa: E402
+from metadiffuser.experts.store import ROLES, shipped_path  # noqa: E402
+
+SHIPPED = ("cheetah-vel", "cheetah-dir")  # families whose experts are committed
+
+
+@pytest.mark.parametrize("env", SHIPPED)
+def test_shipped_experts_are_small_and_ordered(env):
+    family = get_family(env)
+    for role in ROLES:
+        path = shipped_path(env, role)
+        assert path.exists(), f"missing shipped {role} policy for {env}: {path}"
+        assert path.stat().st_size < 1_000_000
+    info = family.expert_info()
+    assert info["medium"]["step"] < info["expert"]["step"]
+    assert info["expert"]["random_return"] < info["medium"]["eval_return"] < info["expert"]["eval_return"]
+    task = family.test_tasks()[0]
+    ret = {
+        name: rollout(family, task, pol, 1, seed=3)[0].episode_return
+        for name, pol in (("expert", ExpertPolicy(family.expert_action)), ("medium", ExpertPolicy(family.medium_action)), ("random", RandomPolicy(family.act_dim)))
+    }
+    assert ret["expert"] > ret["medium"] > ret["random"], ret
