@@ -4,6 +4,7 @@
     metadiffuser collect|pretrain|train|evaluate --out DIR [CONFIG FLAGS]
     metadiffuser report RUN_DIR [RUN_DIR ...] [--tag TAG]
     metadiffuser bench --out DIR [--settings ddpm ddim:10 dpm++2m:5 ddim:10:warm0.3 ...] [--tag T]
+    metadiffuser visualize --out DIR [--baseline RUN] [--video]   (figures in DIR/figures, linked from report.md)
     metadiffuser expert train --env cheetah-vel [--out DIR] [--steps N ...]   (MuJoCo families)
     metadiffuser expert export --out DIR     (copy the chosen expert + medium to the shipped weights)
 
@@ -143,6 +144,20 @@ def bench_main(argv: list[str]) -> int:
     return 0
 
 
+def visualize_main(argv: list[str]) -> int:
+    from metadiffuser.visualization.visualize import visualize
+
+    p = argparse.ArgumentParser(prog="metadiffuser visualize", description="figures (and a video) of a trained run")
+    p.add_argument("--out", type=Path, required=True, help="the run directory")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--baseline", type=Path, default=None, help="another run (e.g. UDiffuser) drawn beside it on Point-Robot")
+    p.add_argument("--video", action="store_true", help="MuJoCo families: render one planned test episode (MP4 or GIF)")
+    p.add_argument("--max-tasks", type=int, default=10)
+    args = p.parse_args(argv)
+    visualize(args.out, args.seed, args.baseline, args.video, args.max_tasks)
+    return 0
+
+
 def expert_main(argv: list[str]) -> int:
     from metadiffuser.experts.sac import ExpertConfig, default_expert_config, export_expert, train_expert
 
@@ -181,13 +196,15 @@ def main(argv: list[str] | None = None) -> int:
             return expert_main(rest)
         if cmd == "bench":
             return bench_main(rest)
+        if cmd == "visualize":
+            return visualize_main(rest)
     except (ValueError, FileNotFoundError) as e:  # DatasetError, CheckpointError are ValueErrors
         print(f"metadiffuser {cmd}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"metadiffuser {cmd}: interrupted; finished stages and saved checkpoints are kept", file=sys.stderr)
         return 130
-    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report', 'bench', 'expert'))}", file=sys.stderr)
+    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report', 'bench', 'visualize', 'expert'))}", file=sys.stderr)
     return 2
 
 

@@ -88,6 +88,18 @@ class TaskFamily(abc.ABC):
     def test_tasks(self) -> list[Task]:
         return self._split()[1]
 
+    def snapshot_state(self, env: gym.Env):
+        """The simulator state of `env` (to replay a plan open-loop from it later)."""
+        raise NotImplementedError(f"{self.name} cannot snapshot its simulator state")
+
+    def restore_state(self, env: gym.Env, snapshot) -> np.ndarray:
+        """Put `env` (freshly reset) into `snapshot`; returns the observation there."""
+        raise NotImplementedError(f"{self.name} cannot restore a simulator state")
+
+    def param_summary(self, params: np.ndarray) -> float:
+        """One number that orders tasks (figures colour tasks by it)."""
+        return float(np.asarray(params).reshape(-1)[0])
+
     def describe(self) -> dict:
         return {
             "name": self.name,

@@ -37,9 +37,9 @@ class MujocoTaskEnv(gym.Wrapper):
     parameters apply from the next `reset`.
     """
 
-    def __init__(self, family: "MujocoFamily", params: np.ndarray):
+    def __init__(self, family: MujocoFamily, params: np.ndarray, **render_kwargs):
         require_mujoco()
-        env = gym.make(family.gym_id, max_episode_steps=family.episode_length, disable_env_checker=True, **family.gym_kwargs)
+        env = gym.make(family.gym_id, max_episode_steps=family.episode_length, disable_env_checker=True, **family.gym_kwargs, **render_kwargs)
         super().__init__(env)
         self.family = family
         family.prepare_model(self.unwrapped)
@@ -88,8 +88,9 @@ class MujocoFamily(TaskFamily):
         self.experts_dir: Path | None = None  # None: the experts shipped with the package
 
     # ---- env construction
-    def make_env(self, task: Task) -> MujocoTaskEnv:
-        return MujocoTaskEnv(self, task.params)
+    def make_env(self, task: Task, **render_kwargs) -> MujocoTaskEnv:
+        """`render_kwargs` (render_mode, width, height) go to gym.make, for videos."""
+        return MujocoTaskEnv(self, task.params, **render_kwargs)
 
     def prepare_model(self, env: gym.Env) -> None:
         """Fix the model where the Gymnasium asset differs from the original (called once per env)."""
@@ -103,6 +104,15 @@ class MujocoFamily(TaskFamily):
 
     def observation(self, obs: np.ndarray, env: gym.Env) -> np.ndarray:
         return np.asarray(obs, dtype=np.float32)
+
+    def snapshot_state(self, env: gym.Env):
+        data = env.unwrapped.data
+        return data.qpos.copy(), data.qvel.copy()
+
+    def restore_state(self, env: gym.Env, snapshot) -> np.ndarray:
+        raw = env.unwrapped
+        raw.set_state(snapshot[0], snapshot[1])
+        return self.observation(raw._get_obs(), raw)
 
     @abc.abstractmethod
     def reward(self, info: dict, action: np.ndarray, params: np.ndarray) -> float:

@@ -73,6 +73,11 @@ class _ParamFamily(MujocoFamily):
     def expert_features(self, params: np.ndarray) -> np.ndarray:
         return np.asarray(params, dtype=np.float64) / LOG_SCALE_LIMIT
 
+    def param_summary(self, params: np.ndarray) -> float:
+        """Mean log-1.5 mass multiplier of the bodies (the world body has no mass)."""
+        n = self.shapes["body_mass"][0]
+        return float(np.mean(np.asarray(params)[1:n]))
+
 
 class HopperParamFamily(_ParamFamily):
     """Hopper-v5 (11-D obs, 3-D action) with randomised physics; 40 tasks, 30 train / 10 test."""

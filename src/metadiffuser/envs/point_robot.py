@@ -84,5 +84,16 @@ class PointRobotFamily(TaskFamily):
         """The analytic oracle: move straight at the goal as far as the action box allows."""
         return np.clip((np.asarray(params)[..., :2] - np.asarray(obs)) / MAX_STEP, -1.0, 1.0)
 
+    def snapshot_state(self, env: gym.Env):
+        return env._pos.copy(), env._t
+
+    def restore_state(self, env: gym.Env, snapshot) -> np.ndarray:
+        env._pos, env._t = snapshot[0].copy(), snapshot[1]
+        return env._pos.astype(np.float32)
+
+    def param_summary(self, params: np.ndarray) -> float:
+        """The goal's angle."""
+        return float(np.arctan2(params[1], params[0]))
+
     def describe(self) -> dict:
         return {**super().describe(), "variant": self.variant}

@@ -1,0 +1,89 @@
+"""`metadiffuser visualize RUN_DIR`: the run's figures (and optionally a rollout video) in
+RUN_DIR/figures, linked from report.md."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from metadiffuser import pipeline
+from metadiffuser.checkpoint import atomic_write_text
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.evaluation.rollout import infer_contexts
+from metadiffuser.runtime import resolve_device, seed_everything
+from metadiffuser.visualization import figures
+from metadiffuser.visualization.recording import record_episodes
+
+FIGURE_SECTION = "## Figures"
+
+
+def _planner_and_z(run_dir: Path, seed: int, warm_start: str = "expert"):
+    run = pipeline.RunDir(run_dir)
+    cfg = pipeline.load_config(run)
+    family = pipeline.family_of(cfg)
+    planner = pipeline.load_planner(cfg, run, seed, resolve_device(cfg.device))
+    gen = seed_everything(20_000 + seed)
+    warm = load_datasets(run.data, family, family.test_tasks(), warm_start)
+    z = infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
+    return run, cfg, family, planner, z, gen
+
+
+def visualize(run_dir: Path, seed: int = 0, baseline: Path | None = None, video: bool = False, max_tasks: int = 10, log=print) -> dict:
+    run, cfg, family, planner, z, gen = _planner_and_z(run_dir, seed)
+    out = run.root / "figures"
+    tasks = family.test_tasks()[:max_tasks]
+    z = z[: len(tasks)]
+    made, numbers = {}, {}
+    name = pipeline.method_name(cfg)
+    episodes = {name: record_episodes(family, tasks, planner, z, seed=123, generator=gen)}
+    if family.name.startswith("point-robot"):
+        if baseline is not None:
+            _, bcfg, _, bplanner, bz, bgen = _planner_and_z(baseline, seed)
+            episodes[f"{pipeline.method_name(bcfg)} (baseline)"] = record_episodes(family, tasks, bplanner, bz[: len(tasks)], seed=123, generator=bgen)
+        made["paths"] = figures.save(figures.point_robot_paths(episodes), out / "paths.png")
+    # generated vs real, with and without the dynamics guide
+    lam = cfg.planner.lam if cfg.planner.lam != 0 else 1.0
+    pair = {}
+    for label, p in ((f"lambda={lam:g}", figures.with_lambda(planner, lam)), ("lambda=0", figures.with_lambda(planner, 0.0))):
+        ep = record_episodes(family, tasks[:1], p, z[:1], seed=321, generator=torch.Generator().manual_seed(seed))[0]
+        pair[label] = ep
+        numbers[f"model_zeta {label}"] = figures.model_discrepancy(planner, ep, z[:1])
+    T = len(next(iter(pair.values())).plans)
+    steps = sorted({0, T // 4, T // 2, (3 * T) // 4})
+    fig, gaps = figures.plan_vs_real(family, pair, steps)
+    numbers.update({f"open_loop_gap {k}": v for k, v in gaps.items()})
+    made["plan_vs_real"] = figures.save(fig, out / "plan_vs_real.png")
+    warm = {q: load_datasets(run.data, family, family.test_tasks(), q) for q in cfg.eval.warm_starts}
+    made["contexts"] = figures.save(figures.context_pca(family, planner, warm, cfg.eval.context_windows, 16, gen), out / "contexts.png")
+    try:
+        made["learning_curves"] = figures.save(figures.learning_curves(run.root / "tb"), out / "learning_curves.png")
+    except FileNotFoundError as e:
+        log(f"[visualize] no learning curves: {e}")
+    if video:
+        from metadiffuser.visualization.video import render_episode
+
+        made["video"] = render_episode(family, tasks[0], planner, z[:1], out / "episode", generator=gen)
+    summary = {"files": {k: str(Path(v).relative_to(run.root)) for k, v in made.items()}, "numbers": numbers, "seed": seed}
+    atomic_write_text(out / "figures.json", json.dumps(summary, indent=2))
+    _link_in_report(run, summary)
+    for k, v in made.items():
+        log(f"[visualize] {k}: {v}")
+    for k, v in numbers.items():
+        log(f"[visualize] {k}: {v:.4g}")
+    return summary
+
+
+def _link_in_report(run: pipeline.RunDir, summary: dict) -> None:
+    """Replace the figures section of report.md (written by evaluate) with links to the images."""
+    path = run.results()[1]
+    text = path.read_text() if path.exists() else f"# {run.root.name}\n"
+    text = text.split(FIGURE_SECTION)[0].rstrip() + "\n\n" + FIGURE_SECTION + "\n\n"
+    for key, rel in summary["files"].items():
+        text += f"![{key}]({rel})\n\n" if rel.endswith(".png") or rel.endswith(".gif") else f"[{key}]({rel})\n\n"
+    nums = summary["numbers"]
+    if nums:
+        text += "| quantity | value |\n|---|---|\n" + "".join(f"| {k} | {v:.4g} |\n" for k, v in nums.items())
+    atomic_write_text(path, text)
+
