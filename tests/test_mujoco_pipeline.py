@@ -40,6 +40,19 @@ def test_quick_pipeline_on_cheetah_vel(tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["context"]["h"] == 10 and cfg["diffusion"]["horizon"] == 16  # the paper's h and H for Cheetah-Vel
 
+    # figures for a MuJoCo family, and a rollout video where an offscreen GL backend exists
+    import ctypes.util
+
+    video = bool(ctypes.util.find_library("OSMesa") or ctypes.util.find_library("EGL"))
+    assert main(["visualize", "--out", str(out), "--max-tasks", "2", "--max-steps", "60", *(["--video"] if video else [])]) == 0
+    files = json.loads((out / "figures" / "figures.json").read_text())["files"]
+    assert {"plan_vs_real", "contexts", "learning_curves"} <= set(files) and "paths" not in files
+    if video:
+        import imageio.v2 as imageio
+
+        frames = imageio.mimread(out / files["video"])
+        assert len(frames) >= 25 and frames[0].shape[-1] in (3, 4) and frames[0].std() > 1
+
 
 def test_missing_experts_give_a_clear_error(tmp_path):
     out = tmp_path / "run"

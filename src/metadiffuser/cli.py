@@ -153,8 +153,9 @@ def visualize_main(argv: list[str]) -> int:
     p.add_argument("--baseline", type=Path, default=None, help="another run (e.g. UDiffuser) drawn beside it on Point-Robot")
     p.add_argument("--video", action="store_true", help="MuJoCo families: render one planned test episode (MP4 or GIF)")
     p.add_argument("--max-tasks", type=int, default=10)
+    p.add_argument("--max-steps", type=int, default=None, help="cut the drawn episodes (and the video) after this many steps")
     args = p.parse_args(argv)
-    visualize(args.out, args.seed, args.baseline, args.video, args.max_tasks)
+    visualize(args.out, args.seed, args.baseline, args.video, args.max_tasks, args.max_steps)
     return 0
 
 

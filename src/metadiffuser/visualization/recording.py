@@ -27,14 +27,19 @@ def _unnormalize_plans(planner: Planner, plans: torch.Tensor) -> np.ndarray:
     return np.concatenate([planner.norms.obs.unnormalize(x[..., :o]), planner.norms.act.unnormalize(x[..., o:])], axis=-1)
 
 
-def record_episodes(family: TaskFamily, tasks: list[Task], planner: Planner, z: torch.Tensor, seed: int, generator: torch.Generator) -> list[RecordedEpisode]:
-    """One planned episode per task (z[i] is task i's context), every step's plan kept."""
+def record_episodes(
+    family: TaskFamily, tasks: list[Task], planner: Planner, z: torch.Tensor, seed: int, generator: torch.Generator, max_steps: int | None = None
+) -> list[RecordedEpisode]:
+    """One planned episode per task (z[i] is task i's context), every step's plan kept; at
+    most `max_steps` steps of it."""
     envs = [family.make_env(t) for t in tasks]
     obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]).astype(np.float32)
     policy = ReplanningPolicy(planner, z, generator)
     rec = [{"s": [o.copy()], "a": [], "p": [], "r": 0.0, "snap": []} for o in obs]
     active = np.arange(len(envs))
-    while len(active):
+    t = 0
+    while len(active) and (max_steps is None or t < max_steps):
+        t += 1
         for j in active:
             rec[j]["snap"].append(family.snapshot_state(envs[j]))
         actions = policy(obs[active], active)

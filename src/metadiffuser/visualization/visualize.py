@@ -30,24 +30,27 @@ def _planner_and_z(run_dir: Path, seed: int, warm_start: str = "expert"):
     return run, cfg, family, planner, z, gen
 
 
-def visualize(run_dir: Path, seed: int = 0, baseline: Path | None = None, video: bool = False, max_tasks: int = 10, log=print) -> dict:
+def visualize(
+    run_dir: Path, seed: int = 0, baseline: Path | None = None, video: bool = False, max_tasks: int = 10, max_steps: int | None = None, log=print
+) -> dict:
+    """All figures of a run (episodes cut at `max_steps` if given)."""
     run, cfg, family, planner, z, gen = _planner_and_z(run_dir, seed)
     out = run.root / "figures"
     tasks = family.test_tasks()[:max_tasks]
     z = z[: len(tasks)]
     made, numbers = {}, {}
     name = pipeline.method_name(cfg)
-    episodes = {name: record_episodes(family, tasks, planner, z, seed=123, generator=gen)}
+    episodes = {name: record_episodes(family, tasks, planner, z, seed=123, generator=gen, max_steps=max_steps)}
     if family.name.startswith("point-robot"):
         if baseline is not None:
             _, bcfg, _, bplanner, bz, bgen = _planner_and_z(baseline, seed)
-            episodes[f"{pipeline.method_name(bcfg)} (baseline)"] = record_episodes(family, tasks, bplanner, bz[: len(tasks)], seed=123, generator=bgen)
+            episodes[f"{pipeline.method_name(bcfg)} (baseline)"] = record_episodes(family, tasks, bplanner, bz[: len(tasks)], seed=123, generator=bgen, max_steps=max_steps)
         made["paths"] = figures.save(figures.point_robot_paths(episodes), out / "paths.png")
     # generated vs real, with and without the dynamics guide
     lam = cfg.planner.lam if cfg.planner.lam != 0 else 1.0
     pair = {}
     for label, p in ((f"lambda={lam:g}", figures.with_lambda(planner, lam)), ("lambda=0", figures.with_lambda(planner, 0.0))):
-        ep = record_episodes(family, tasks[:1], p, z[:1], seed=321, generator=torch.Generator().manual_seed(seed))[0]
+        ep = record_episodes(family, tasks[:1], p, z[:1], seed=321, generator=torch.Generator().manual_seed(seed), max_steps=max_steps)[0]
         pair[label] = ep
         numbers[f"model_zeta {label}"] = figures.model_discrepancy(planner, ep, z[:1])
     T = len(next(iter(pair.values())).plans)
@@ -64,7 +67,7 @@ def visualize(run_dir: Path, seed: int = 0, baseline: Path | None = None, video:
     if video:
         from metadiffuser.visualization.video import render_episode
 
-        made["video"] = render_episode(family, tasks[0], planner, z[:1], out / "episode", generator=gen)
+        made["video"] = render_episode(family, tasks[0], planner, z[:1], out / "episode", generator=gen, max_steps=max_steps)
     summary = {"files": {k: str(Path(v).relative_to(run.root)) for k, v in made.items()}, "numbers": numbers, "seed": seed}
     atomic_write_text(out / "figures.json", json.dumps(summary, indent=2))
     _link_in_report(run, summary)
