@@ -35,6 +35,7 @@ def save_checkpoint(path: Path, tensors: dict[str, torch.Tensor], meta: dict) ->
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp), metadata={"meta": json.dumps(meta)})
+    os.chmod(tmp, 0o644)  # readable like any other file (the writer may create it private)
     os.replace(tmp, path)
     atomic_write_text(path.with_suffix(".json"), json.dumps(meta, indent=2))
 

@@ -91,19 +91,24 @@ def clear_state(path: Path) -> None:
 
 
 class StopRequest:
-    """Turns Ctrl-C (SIGINT) into a request the training loop honours at the next step boundary,
-    where the state is consistent: it saves and then raises KeyboardInterrupt."""
+    """Turns Ctrl-C (SIGINT) and SIGTERM (what schedulers and `kill` send) into a request the
+    training loop honours at the next step boundary, where the state is consistent: it saves
+    and then raises KeyboardInterrupt."""
+
+    SIGNALS = ("SIGINT", "SIGTERM")
 
     def __init__(self):
         self.requested = False
-        self._old = None
+        self._old: dict = {}
 
     def __enter__(self) -> StopRequest:
         import signal
         import threading
 
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            for name in self.SIGNALS:
+                sig = getattr(signal, name)
+                self._old[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum, frame) -> None:
@@ -114,8 +119,8 @@ class StopRequest:
     def __exit__(self, *exc) -> None:
         import signal
 
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 def run_steps(total: int, state: TrainingState, save_every: int, step_fn, bar=None) -> None:

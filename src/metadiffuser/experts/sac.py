@@ -37,7 +37,7 @@ from metadiffuser.envs.base import Task
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.experts.actor import SquashedGaussianActor, load_actor, save_actor
 from metadiffuser.experts.store import WEIGHTS_DIR, shipped_path
-from metadiffuser.resume import load_optimizer, optimizer_tensors
+from metadiffuser.resume import StopRequest, load_optimizer, optimizer_tensors
 from metadiffuser.runtime import resolve_device, tb_writer
 
 
@@ -234,7 +234,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
 
         def _on_step(self) -> bool:
             bar.update(1)
-            return True
+            return not stop.requested  # False ends model.learn after this step
 
         def _on_rollout_end(self) -> None:
             n = self.model.num_timesteps
@@ -251,12 +251,12 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
                 log(f"[expert] {cfg.env} step {n}: eval return {ret:.2f} ({(n - start) / (time.time() - t0):.0f} steps/s)")
 
     try:
-        model.learn(total_timesteps=cfg.steps - start, callback=Monitor(), reset_num_timesteps=False)
-    except KeyboardInterrupt:
-        # the step in flight may not have reached the replay buffer yet; everything before it has
-        save_train_state(state_path, model, cfg)
-        log(f"[expert] interrupted at step {model.num_timesteps}; saved, rerun the same command to resume")
-        raise
+        with StopRequest() as stop:
+            model.learn(total_timesteps=cfg.steps - start, callback=Monitor(), reset_num_timesteps=False)
+        if stop.requested:
+            save_train_state(state_path, model, cfg)
+            log(f"[expert] stopped at step {model.num_timesteps}; saved, rerun the same command to resume")
+            raise KeyboardInterrupt
     finally:
         bar.close()
         writer.close()
