@@ -75,7 +75,7 @@ def stage_main(stage: str, argv: list[str]) -> int:
     set_threads(cfg.threads)
     if stage == "collect":
         pipeline.save_config(run, cfg, force=known.force)
-        pipeline.collect(cfg, run, force=known.force)
+        pipeline.collect(cfg, run, force=known.force, progress=progress)
     elif stage in ("pretrain", "train"):
         pipeline.check_data(run)
         pipeline.save_config(run, cfg, force=known.force)

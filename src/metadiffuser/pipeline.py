@@ -128,7 +128,7 @@ def method_name(cfg: Config) -> str:
 
 
 # --------------------------------------------------------------------------- collect
-def collect(cfg: Config, run: RunDir, force: bool = False, log=print) -> None:
+def collect(cfg: Config, run: RunDir, force: bool = False, log=print, progress: bool = True) -> None:
     family = family_of(cfg)
     settings = {"family": family.describe(), "data": cfg.section("data")}
     index = read_index(run.data)
@@ -142,7 +142,7 @@ def collect(cfg: Config, run: RunDir, force: bool = False, log=print) -> None:
     jobs = [(t, q, cfg.data.episodes_per_task) for t in train for q in QUALITIES] + [
         (t, q, cfg.data.warm_start_episodes) for t in test for q in QUALITIES
     ]
-    for task, q, n in tqdm(jobs, desc="collect", mininterval=1.0):
+    for task, q, n in tqdm(jobs, desc="collect", mininterval=1.0, disable=not progress):
         datasets.append(collect_task(family, task, q, policies[q], n, seed=cfg.data.seed + 100 * task.index + QUALITIES.index(q)))
     save_collection(run.data, family, datasets, settings, extra={"calibration": calib})
     by_q = {q: np.mean([d.mean_return for d in datasets if d.quality == q]) for q in QUALITIES}
@@ -368,7 +368,7 @@ def run_all(cfg: Config, out: Path, force: bool = False, log=print, progress: bo
     save_config(run, cfg, force=force)
     if reuse is not None:
         reuse_from(reuse, run, cfg, log)
-    collect(cfg, run, force=force, log=log)
+    collect(cfg, run, force=force, log=log, progress=progress)
     for seed in cfg.seeds:
         pretrain(cfg, run, seed, force=force, log=log, progress=progress)
         train(cfg, run, seed, force=force, log=log, progress=progress)
