@@ -207,3 +207,17 @@ def test_model_input_problems_are_named():
 
     with pytest.raises(ValueError, match=r"beta must be in \[0, 1\]"):
         train_diffusion(dataclasses.replace(d, beta=1.5), None, torch.zeros(1, 1, 4), 2, 2, torch.Generator(), torch.device("cpu"))
+
+
+def test_checkpoint_of_another_config_names_the_fields(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["--preset", "quick", "--out", str(out), "--quiet", "--context.steps", "5", "--diffusion.steps", "5", "--eval.warm_starts", "expert"]
+    assert main(["run", *args]) == 0
+    from metadiffuser import pipeline
+
+    cfg = pipeline.load_config(pipeline.RunDir(out))
+    import dataclasses
+
+    other = dataclasses.replace(cfg, diffusion=dataclasses.replace(cfg.diffusion, horizon=8, beta=0.1))
+    with pytest.raises(CheckpointError, match=r"differs in diffusion\.beta: checkpoint 0\.3, config 0\.1; diffusion\.horizon: checkpoint 4, config 8"):
+        pipeline.load_planner(other, pipeline.RunDir(out), 0, torch.device("cpu"))

@@ -24,11 +24,11 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-c", "import sys; from metadiffuser.cli import main; sys.exit(main(sys.argv[1:]))", *args]
 
 
-def _kill_during(cmd: list[str], state: Path, rng: np.random.Generator, signals: list[int]) -> int:
+def _kill_during(cmd: list[str], state: Path, rng: np.random.Generator, signals: list[int]) -> dict:
     """Start `cmd` and send it each signal a random moment after its state file next changes,
     restarting it each time; then let it finish. Returns how many signals landed while it was
     still running. Ctrl-C (SIGINT) must end it cleanly with exit code 130."""
-    landed = 0
+    landed = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     for sig in signals:
         before = state.stat().st_mtime_ns if state.exists() else 0
@@ -41,7 +41,7 @@ def _kill_during(cmd: list[str], state: Path, rng: np.random.Generator, signals:
         time.sleep(float(rng.uniform(0.0, 0.25)))
         if proc.poll() is None:
             os.kill(proc.pid, sig)
-            landed += 1
+            landed[sig] = landed.get(sig, 0) + 1
             code = proc.wait()
             assert code == (130 if sig == signal.SIGINT else -signal.SIGKILL)
         proc.wait()
@@ -66,14 +66,14 @@ def test_sigkill_at_random_points_then_resume_is_bit_identical(tmp_path):
     for stage in ("pretrain", "train"):
         assert main([stage, "--out", str(ref), "--quiet", *STEPS]) == 0
     rng = np.random.default_rng(0)
-    landed = 0
+    kills_landed = 0
     K, C = signal.SIGKILL, signal.SIGINT
-    for stage, kills in (("pretrain", [K, C]), ("train", [K, K, C, K])):
+    for stage, kills in (("pretrain", [K, K, C]), ("train", [K, K, C, K])):
         name = "context" if stage == "pretrain" else "diffusion"
         state = cut / "seed_0" / f"{name}.state.safetensors"
-        landed += _kill_during(_cli(stage, "--out", str(cut), "--quiet", *STEPS), state, rng, kills)
+        kills_landed += _kill_during(_cli(stage, "--out", str(cut), "--quiet", *STEPS), state, rng, kills).get(K, 0)
         assert not state.exists()  # cleared once the stage's checkpoint is written
-    assert landed >= 5
+    assert kills_landed >= 5  # SIGKILLs that hit a running training, each at another point
     for name in ("context", "diffusion"):
         a, b = load_file(str(ref / "seed_0" / f"{name}.safetensors")), load_file(str(cut / "seed_0" / f"{name}.safetensors"))
         assert a.keys() == b.keys()

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, load_module, module_tensors, save_checkpoint
+from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, load_module, module_tensors, read_meta, save_checkpoint
 from metadiffuser.config import Config, config_from_json
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import encode_task_windows, pretrain_context
@@ -81,13 +81,39 @@ class RunDir:
         return self.root / f"results{suffix}.json", self.root / f"report{suffix}.md", self.root / f"results{suffix}.csv"
 
 
-def _done(ckpt: Path, kind: str, config_hash: str, force: bool) -> bool:
+def config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
+    """'section.key: checkpoint A, config B' for every leaf that differs."""
+    out = []
+    for key in sorted(set(stored) | set(current)):
+        a, b = stored.get(key, "<absent>"), current.get(key, "<absent>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_diff(a, b, f"{prefix}{key}.")
+        elif json.dumps(a) != json.dumps(b):
+            out.append(f"{prefix}{key}: checkpoint {a!r}, config {b!r}")
+    return out
+
+
+def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[str, ...]):
+    """load_checkpoint, with the fields that differ named when the config does not match."""
+    try:
+        return load_checkpoint(path, kind, cfg.section_hash(*sections))
+    except CheckpointError as e:
+        if "another config" not in str(e):
+            raise
+        meta = read_meta(path)
+        stored = meta.get("sections") or {n: meta[n] for n in sections if n in meta}
+        current = {n: json.loads(json.dumps(cfg.section(n))) for n in stored}
+        diff = config_diff(stored, current) or [f"env or a section not recorded in the checkpoint ({', '.join(sections)})"]
+        raise CheckpointError(f"{path} was trained with another config; it differs in {'; '.join(diff)}") from None
+
+
+def _done(ckpt: Path, kind: str, cfg: Config, sections: tuple[str, ...], force: bool) -> bool:
     """True if `ckpt` exists and was made with this config; a checkpoint of another config is
     never silently overwritten (the run directory's config guard normally stops that earlier)."""
     if force or not ckpt.exists():
         return False
     try:
-        load_checkpoint(ckpt, kind, config_hash)
+        load_stage_checkpoint(cfg, ckpt, kind, sections)
         return True
     except CheckpointError as e:
         raise CheckpointError(f"{e}. Use another --out, or --force to replace it") from None
@@ -168,7 +194,7 @@ def _context_data(cfg: Config, family, by_q: dict, norms: TrajectoryNormalizers)
 def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     ckpt = run.context_ckpt(seed)
     h = cfg.section_hash(*CONTEXT_SECTIONS)
-    if _done(ckpt, "context", h, force):
+    if _done(ckpt, "context", cfg, CONTEXT_SECTIONS, force):
         log(f"[pretrain] {ckpt} matches the config; skipping")
         return
     family, tasks, by_q = _train_data(cfg, run)
@@ -191,6 +217,7 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
         "obs_dim": family.obs_dim,
         "act_dim": family.act_dim,
         "context": asdict(cfg.context),
+        "sections": {n: cfg.section(n) for n in CONTEXT_SECTIONS},
         "train_seconds": time.time() - t0,
     }
     save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
@@ -199,7 +226,7 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
 
 
 def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device) -> tuple[ContextModel, TrajectoryNormalizers]:
-    tensors, meta = load_checkpoint(run.context_ckpt(seed), "context", cfg.section_hash(*CONTEXT_SECTIONS))
+    tensors, meta = load_stage_checkpoint(cfg, run.context_ckpt(seed), "context", CONTEXT_SECTIONS)
     c = cfg.context
     model = ContextModel(meta["obs_dim"], meta["act_dim"], c.h, c.z_dim, c.enc_hidden, c.model_hidden)
     load_module(model, tensors, "model")
@@ -210,7 +237,7 @@ def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device) -> t
 def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     ckpt = run.diffusion_ckpt(seed)
     h = cfg.section_hash(*DIFFUSION_SECTIONS)
-    if _done(ckpt, "diffusion", h, force):
+    if _done(ckpt, "diffusion", cfg, DIFFUSION_SECTIONS, force):
         log(f"[train] {ckpt} matches the config; skipping")
         return
     device = resolve_device(cfg.device)
@@ -244,6 +271,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
         "act_dim": family.act_dim,
         "z_dim": cfg.context.z_dim,
         "diffusion": asdict(cfg.diffusion),
+        "sections": {n: cfg.section(n) for n in DIFFUSION_SECTIONS},
         "train_seconds": time.time() - t0,
     }
     save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
@@ -253,7 +281,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
 
 def load_planner(cfg: Config, run: RunDir, seed: int, device: torch.device) -> Planner:
     context, norms = load_context(cfg, run, seed, device)
-    tensors, meta = load_checkpoint(run.diffusion_ckpt(seed), "diffusion", cfg.section_hash(*DIFFUSION_SECTIONS))
+    tensors, meta = load_stage_checkpoint(cfg, run.diffusion_ckpt(seed), "diffusion", DIFFUSION_SECTIONS)
     model = build_unet(cfg.diffusion, meta["obs_dim"], meta["act_dim"], meta["z_dim"])
     load_module(model, tensors, "ema")
     model = model.to(device).eval()
