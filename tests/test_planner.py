@@ -102,6 +102,7 @@ def test_bench_settings_parse_and_table():
 
     assert parse_setting("ddpm") == {"solver": "ddpm", "sample_steps": None, "replan_from": 0.0}
     assert parse_setting("dpm++2m:5:warm0.5") == {"solver": "dpm++2m", "sample_steps": 5, "replan_from": 0.5}
+    assert parse_setting("ddim:10:noguide")["guide_scale"] == 0.0
     with pytest.raises(ValueError, match="unknown solver"):
         parse_setting("euler:5")
     rows = [

@@ -122,7 +122,7 @@ def bench_main(argv: list[str]) -> int:
         "--settings",
         nargs="+",
         default=["ddpm", "ddim:10", "ddim:5", "dpm++2m:10", "dpm++2m:5", "ddim:10:warm0.3"],
-        help="solver[:steps][:warmF] (F: re-plan from F*K, the previous plan re-noised)",
+        help="solver[:steps][:warmF][:noguide] (F: re-plan from F*K, the previous plan re-noised; noguide: guide scale 0)",
     )
     p.add_argument("--base", default=None, help="the setting speed-ups are relative to (default: the first)")
     p.add_argument("--seed", type=int, default=0)

@@ -26,12 +26,14 @@ from metadiffuser.runtime import resolve_device, seed_everything
 
 
 def parse_setting(text: str) -> dict:
-    """'ddim:10', 'dpm++2m:5', 'ddpm' or 'ddim:10:warm0.3' -> planner overrides."""
+    """'ddim:10', 'dpm++2m:5', 'ddpm', 'ddim:10:warm0.3' or 'ddpm:noguide' -> planner overrides."""
     parts = text.split(":")
     out: dict = {"solver": parts[0], "sample_steps": None, "replan_from": 0.0}
     for p in parts[1:]:
         if p.startswith("warm"):
             out["replan_from"] = float(p[4:])
+        elif p == "noguide":
+            out["guide_scale"] = 0.0
         elif p != "all":
             out["sample_steps"] = int(p)
     solver_options(PlannerConfig(**out))  # an unknown solver fails here, before any work
