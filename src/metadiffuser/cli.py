@@ -3,6 +3,8 @@
     metadiffuser run [--env point-robot] [--preset cpu] [--out DIR] [--force] [--reuse RUN] [CONFIG FLAGS]
     metadiffuser collect|pretrain|train|evaluate --out DIR [CONFIG FLAGS]
     metadiffuser report RUN_DIR [RUN_DIR ...] [--tag TAG]
+    metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--out DIR] [CONFIG FLAGS]
+        NAME: main warm-start generative dual-guide context-drop diffusion-steps guidance-weight history train-data
     metadiffuser bench --out DIR [--settings ddpm ddim:10 dpm++2m:5 ddim:10:warm0.3 ...] [--tag T]
     metadiffuser visualize --out DIR [--baseline RUN] [--video]   (figures in DIR/figures, linked from report.md)
     metadiffuser expert train --env cheetah-vel [--out DIR] [--steps N ...]   (MuJoCo families)
@@ -112,6 +114,29 @@ def report_main(argv: list[str]) -> int:
     return 0
 
 
+def experiment_main(argv: list[str]) -> int:
+    from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment
+    from metadiffuser.experiments.runner import run_experiment
+    from metadiffuser.runtime import set_threads
+
+    if not argv or argv[0].startswith("-"):
+        print(f"metadiffuser experiment: name one of {', '.join(EXPERIMENTS)}", file=sys.stderr)
+        return 2
+    exp = get_experiment(argv[0])
+    pre = argparse.ArgumentParser(prog=f"metadiffuser experiment {exp.name}", add_help=False)
+    pre.add_argument("--env", default="point-robot")
+    pre.add_argument("--preset", default="cpu", choices=PRESETS)
+    pre.add_argument("--out", type=Path, default=None, help="experiment folder (default runs/experiments/<env>-<preset>)")
+    pre.add_argument("--quiet", action="store_true")
+    known, rest = pre.parse_known_args(argv[1:])
+    cfg = _parse_config(make_config(known.env, known.preset), rest, f"metadiffuser experiment {exp.name}")
+    set_threads(cfg.threads)
+    out = known.out or Path("runs") / "experiments" / f"{cfg.env}-{cfg.preset}"
+    run_experiment(exp, cfg, out, progress=not known.quiet)
+    print((out / f"{exp.name}.md").read_text())
+    return 0
+
+
 def bench_main(argv: list[str]) -> int:
     from metadiffuser.evaluation.bench import bench_table, run_bench, training_steps_per_second, write_bench
     from metadiffuser.runtime import set_threads
@@ -197,6 +222,8 @@ def main(argv: list[str] | None = None) -> int:
             return expert_main(rest)
         if cmd == "bench":
             return bench_main(rest)
+        if cmd == "experiment":
+            return experiment_main(rest)
         if cmd == "visualize":
             return visualize_main(rest)
     except (ValueError, FileNotFoundError) as e:  # DatasetError, CheckpointError are ValueErrors
@@ -205,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"metadiffuser {cmd}: interrupted; finished stages and saved checkpoints are kept", file=sys.stderr)
         return 130
-    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report', 'bench', 'visualize', 'expert'))}", file=sys.stderr)
+    print(f"metadiffuser: unknown command {cmd!r}; choose from {', '.join(STAGES + ('report', 'experiment', 'bench', 'visualize', 'expert'))}", file=sys.stderr)
     return 2
 
 

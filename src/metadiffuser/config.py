@@ -234,3 +234,20 @@ def config_from_json(d: dict) -> Config:
         return cls(**kw)
 
     return build(Config, d)
+
+
+def with_overrides(cfg: Config, overrides: dict) -> Config:
+    """`cfg` with dotted-key overrides applied, e.g. {"planner.lam": 0.5, "seeds": (0, 1)};
+    an unknown key is an error that names it."""
+    for key, value in overrides.items():
+        section, _, name = key.partition(".")
+        if not name:
+            if section not in {f.name for f in dataclasses.fields(cfg)}:
+                raise ValueError(f"unknown config key {key!r}")
+            cfg = dataclasses.replace(cfg, **{section: value})
+            continue
+        sub = getattr(cfg, section, None)
+        if sub is None or not dataclasses.is_dataclass(sub) or name not in {f.name for f in dataclasses.fields(sub)}:
+            raise ValueError(f"unknown config key {key!r}")
+        cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(sub, **{name: value})})
+    return cfg

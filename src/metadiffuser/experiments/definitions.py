@@ -1,0 +1,86 @@
+"""One definition per experiment of the paper: the arms (table columns) and their configs.
+
+An arm is a set of config overrides on the experiment's base config (the env's preset). Arms
+that change only planner or evaluation settings are evaluations of the base run; the others are
+runs of their own that reuse the base run's datasets and context models where those match.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Arm:
+    column: str  # the paper's column this arm reproduces
+    overrides: dict = field(default_factory=dict)  # dotted config keys -> values
+    warm_start: str = "expert"  # which warm-start records form the row
+    oracle: bool = False  # the row is the Oracle's return (no run of its own)
+
+    @property
+    def slug(self) -> str:
+        s = self.column.lower().replace("=", "").replace("+", "-").replace(" ", "-").replace(".", "p")
+        return "".join(c for c in s if c.isalnum() or c == "-")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    table: str  # key of metadiffuser.experiments.paper_tables.PAPER
+    title: str
+    arms: tuple[Arm, ...]
+    missing: tuple[str, ...] = ()  # paper columns this library does not implement yet
+
+
+def _sweep(key: str, label: str, values) -> tuple[Arm, ...]:
+    return tuple(Arm(f"{label}={v:g}" if isinstance(v, float) else f"{label}={v}", {key: v}) for v in values)
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in (
+        Experiment(
+            "main",
+            "main",
+            "Table 1: average test return, expert warm-start data",
+            (Arm("MetaDiffuser"), Arm("Oracle", oracle=True)),
+            missing=("FOCAL", "CVAE-Planner", "CORRO", "Prompt-DT"),
+        ),
+        Experiment(
+            "warm-start",
+            "warm-start",
+            "Table 2: warm-start data quality at meta-test time",
+            tuple(Arm(f"MetaDiffuser {q}", warm_start=q) for q in ("expert", "medium", "random")),
+            missing=("Prompt-DT expert", "Prompt-DT medium", "Prompt-DT random"),
+        ),
+        Experiment(
+            "generative",
+            "generative",
+            "Table 4: generative models",
+            (Arm("UDiffuser", {"diffusion.beta": 1.0}), Arm("MetaDiffuser")),
+            missing=("CVAE-Planner",),
+        ),
+        Experiment("dual-guide", "dual-guide", "Table 5: the dual guide's lambda", _sweep("planner.lam", "lambda", (0.0, 0.5, 1.0, 2.0))),
+        Experiment("context-drop", "context-drop", "Table 7: context dropout beta", _sweep("diffusion.beta", "beta", (0.0, 0.1, 0.2, 0.3))),
+        Experiment("diffusion-steps", "diffusion-steps", "Diffusion steps K", _sweep("diffusion.n_steps", "K", (20, 50, 100))),
+        Experiment("guidance-weight", "guidance-weight", "Classifier-free guidance weight omega", _sweep("planner.omega", "omega", (1.2, 1.4, 1.6, 1.8, 2.0))),
+        Experiment("history", "history", "Context history length h", _sweep("context.h", "h", (10, 20, 40))),
+        Experiment(
+            "train-data",
+            "train-data",
+            "Data the context encoder is trained on",
+            (
+                Arm("random", {"context.train_qualities": ("random",)}),
+                Arm("mixed", {"context.train_qualities": ("expert", "random")}),
+                Arm("expert", {"context.train_qualities": ("expert",)}),
+            ),
+        ),
+    )
+}
+
+
+def get_experiment(name: str) -> Experiment:
+    try:
+        return EXPERIMENTS[name]
+    except KeyError:
+        raise ValueError(f"unknown experiment {name!r}; choose from {', '.join(EXPERIMENTS)}") from None

@@ -1,0 +1,42 @@
+"""The experiment runner on Point-Robot with the quick preset: arms reuse runs, tables carry
+the paper's numbers, and an experiment rerun recomputes nothing."""
+
+from __future__ import annotations
+
+import pytest
+
+from metadiffuser.cli import main
+from metadiffuser.config import make_config, with_overrides
+from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment
+from metadiffuser.experiments.paper_tables import PAPER, paper_fraction
+
+FAST = ["--preset", "quick", "--quiet", "--threads", "1", "--eval.warm_starts", "expert", "--eval.episodes_per_task", "1"]
+
+
+def test_overrides_and_definitions():
+    cfg = with_overrides(make_config("point-robot", "quick"), {"planner.lam": 2.0, "seeds": (0, 1)})
+    assert cfg.planner.lam == 2.0 and cfg.seeds == (0, 1)
+    with pytest.raises(ValueError, match="unknown config key 'planner.lamda'"):
+        with_overrides(cfg, {"planner.lamda": 1})
+    with pytest.raises(ValueError, match="unknown experiment"):
+        get_experiment("everything")
+    for exp in EXPERIMENTS.values():
+        assert exp.table in PAPER and len({a.slug for a in exp.arms}) == len(exp.arms)
+    assert paper_fraction("main", "cheetah-vel", "MetaDiffuser") == pytest.approx(32.4 / 45.9)
+
+
+def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
+    out = tmp_path / "exp"
+    assert main(["experiment", "dual-guide", "--out", str(out), *FAST]) == 0
+    table = (out / "dual-guide.md").read_text()
+    assert "| lambda=0 |" in table and "| lambda=2 |" in table and "paper_fraction" in table
+    assert (out / "base" / "results-lambda2.json").exists() and (out / "dual-guide.png").stat().st_size > 1000
+    capsys.readouterr()
+    # an arm that trains: its own run dir, reusing the base run's data and context model
+    assert main(["experiment", "generative", "--out", str(out), *FAST]) == 0
+    log = capsys.readouterr().out
+    assert "[reuse] datasets" in log and "[reuse] context model" in log and "| UDiffuser |" in log
+    # rerun: nothing is recomputed
+    assert main(["experiment", "generative", "--out", str(out), *FAST]) == 0
+    log = capsys.readouterr().out
+    assert "[train]" not in log and "[evaluate]" not in log
