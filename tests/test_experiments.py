@@ -40,3 +40,19 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     assert main(["experiment", "generative", "--out", str(out), *FAST]) == 0
     log = capsys.readouterr().out
     assert "[train]" not in log and "[evaluate]" not in log
+    # Ours+GT: the goal itself is the context, in training and at test time
+    assert main(["experiment", "representation", "--out", str(out), *FAST]) == 0
+    assert "| Ours+GT |" in (out / "representation.md").read_text()
+    import torch
+
+    from metadiffuser import pipeline
+    from metadiffuser.data.storage import load_datasets
+
+    run = pipeline.RunDir(out / "ours-gt")
+    cfg = pipeline.load_config(run)
+    family = pipeline.family_of(cfg)
+    planner = pipeline.load_planner(cfg, run, 0, torch.device("cpu"))
+    warm = load_datasets(run.data, family, family.test_tasks(), "random")
+    z = pipeline.test_contexts(cfg, family, planner, warm, torch.Generator())
+    goals = torch.tensor([t.params for t in family.test_tasks()], dtype=torch.float32)
+    assert torch.equal(z[:, :2], goals) and z[:, 2:].abs().sum() == 0

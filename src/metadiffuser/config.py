@@ -18,7 +18,7 @@ PRESETS = ("quick", "cpu", "paper")
 
 # Fields added after runs already existed, with the value that means "as before": at that value
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
-LATE_FIELDS: dict[str, dict] = {"data": {"experts_dir": ""}}
+LATE_FIELDS: dict[str, dict] = {"data": {"experts_dir": ""}, "context": {"encoder": "learned"}}
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,7 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class ContextConfig:
+    encoder: Literal["learned", "gt"] = "learned"  # gt: the task's true parameters as z (Ours+GT)
     h: int = 4  # transitions per context window
     z_dim: int = 64
     enc_hidden: int = 128

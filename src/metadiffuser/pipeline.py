@@ -24,6 +24,7 @@ from tqdm.auto import tqdm
 
 from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, load_module, module_tensors, read_meta, save_checkpoint
 from metadiffuser.config import Config, config_from_json
+from metadiffuser.context.ground_truth import gt_contexts
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import encode_task_windows, pretrain_context
 from metadiffuser.data.collect import collect_task, make_behaviour_policies
@@ -207,7 +208,10 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
     state = run.state(seed, "context")
     if force:
         clear_state(state)
-    model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every)
+    fixed_z = gt_contexts(family, tasks, cfg.context.z_dim) if cfg.context.encoder == "gt" else None
+    model = pretrain_context(
+        cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every, fixed_z
+    )
     writer.close()
     meta = {
         "kind": "context",
@@ -248,13 +252,16 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     gen = seed_everything(seed + 1)
     n_q = len(cfg.context.train_qualities)
     per_q = -(-cfg.diffusion.z_bank // n_q)
-    bank = []
-    for i in range(len(tasks)):
-        zs = []
-        for q in range(n_q):  # contexts from each quality alone, as the test tasks' warm-start data will be
-            zs.append(encode_task_windows(context, windows.group(i * n_q + q), cfg.diffusion.z_windows, gen, n_sets=per_q).cpu())
-        bank.append(torch.cat(zs)[: cfg.diffusion.z_bank])
-    z_bank = torch.stack(bank)
+    if cfg.context.encoder == "gt":
+        z_bank = gt_contexts(family, tasks, cfg.context.z_dim)[:, None].expand(-1, cfg.diffusion.z_bank, -1).contiguous()
+    else:
+        bank = []
+        for i in range(len(tasks)):
+            zs = []
+            for q in range(n_q):  # contexts from each quality alone, as the test tasks' warm-start data will be
+                zs.append(encode_task_windows(context, windows.group(i * n_q + q), cfg.diffusion.z_windows, gen, n_sets=per_q).cpu())
+            bank.append(torch.cat(zs)[: cfg.diffusion.z_bank])
+        z_bank = torch.stack(bank)
     writer = tb_writer(run.tb(f"seed_{seed}/diffusion"))
     t0 = time.time()
     state = run.state(seed, "diffusion")
@@ -333,11 +340,19 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
     return records
 
 
+def test_contexts(cfg: Config, family, planner: Planner, warm: list, gen: torch.Generator) -> torch.Tensor:
+    """[n_test, z_dim]: each test task's z from its warm-start data (or its true parameters
+    for `context.encoder = gt`)."""
+    if cfg.context.encoder == "gt":
+        return gt_contexts(family, [ds.task for ds in warm], cfg.context.z_dim).to(planner.device)
+    return infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
+
+
 def meta_test(cfg: Config, family, planner: Planner, warm: list, seed: int, gen: torch.Generator, desc: str | None = None) -> tuple[np.ndarray, float]:
     """Returns [n_test, E] of `planner` on the test tasks with contexts from the `warm` datasets,
     and its milliseconds per env step (all episodes in one batch)."""
     E = cfg.eval.episodes_per_task
-    z = infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
+    z = test_contexts(cfg, family, planner, warm, gen)
     policy = TimedPolicy(ReplanningPolicy(planner, z.repeat_interleave(E, dim=0), gen))
     rets = run_episodes(family, family.test_tasks(), policy, E, seed=1000 * seed, desc=desc)
     return rets, policy.ms_per_call

@@ -74,7 +74,10 @@ class ContextModel(nn.Module):
         windows[B, N, h, D] give z for each of B tasks; (s, a, r, s_next)[B, M, ...] are M other
         transitions of the same task, which z must explain.
         """
-        z = self.encode(windows)
+        return self.losses_from_z(self.encode(windows), s, a, r, s_next)
+
+    def losses_from_z(self, z: torch.Tensor, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s_next: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The R and P terms of eq. 1 for given contexts z[B, z_dim] (learned or ground truth)."""
         zz = z[:, None, :].expand(-1, s.shape[1], -1)
         r_loss = (self.reward(s, a, zz) - r).pow(2).mean()
         d_loss = (self.dynamics(s, a, zz) - s_next).pow(2).mean()

@@ -31,9 +31,11 @@ def pretrain_context(
     state_path: Path | None = None,
     config_hash: str = "",
     save_every: int = 1000,
+    fixed_z: torch.Tensor | None = None,
 ) -> ContextModel:
     """Trains E, R, P jointly; with `state_path`, checkpoints every `save_every` steps and
-    resumes from there (bit-identical on CPU)."""
+    resumes from there (bit-identical on CPU). With `fixed_z` [n_tasks, z_dim] (Ours+GT) the
+    contexts are given and only R and P learn."""
     model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
@@ -46,7 +48,7 @@ def pretrain_context(
         n_win = int(torch.randint(1, cfg.max_windows + 1, (1,), generator=generator))
         w = windows.sample(tasks * n_q + quality, n_win, generator).to(device)
         s, a, r, s2 = split_transitions(trans.sample(tasks, cfg.targets_per_task, generator).to(device), obs_dim, act_dim)
-        losses = model.losses(w, s, a, r, s2)
+        losses = model.losses(w, s, a, r, s2) if fixed_z is None else model.losses_from_z(fixed_z[tasks].to(device), s, a, r, s2)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()

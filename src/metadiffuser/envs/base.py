@@ -96,6 +96,10 @@ class TaskFamily(abc.ABC):
         """Put `env` (freshly reset) into `snapshot`; returns the observation there."""
         raise NotImplementedError(f"{self.name} cannot restore a simulator state")
 
+    def context_features(self, params: np.ndarray) -> np.ndarray:
+        """The ground-truth context of a task (Ours+GT), roughly unit scale."""
+        return np.asarray(params, dtype=np.float64)
+
     def param_summary(self, params: np.ndarray) -> float:
         """One number that orders tasks (figures colour tasks by it)."""
         return float(np.asarray(params).reshape(-1)[0])

@@ -122,6 +122,9 @@ class MujocoFamily(TaskFamily):
     def expert_features(self, params: np.ndarray) -> np.ndarray:
         """What the ground-truth-conditioned expert sees of a task, [..., F], roughly unit scale."""
 
+    def context_features(self, params: np.ndarray) -> np.ndarray:
+        return self.expert_features(params)
+
     @property
     def feature_dim(self) -> int:
         return int(np.shape(self.expert_features(self._sample_params(1, np.random.default_rng(0))[0]))[-1])

@@ -54,6 +54,13 @@ EXPERIMENTS: dict[str, Experiment] = {
             missing=("Prompt-DT expert", "Prompt-DT medium", "Prompt-DT random"),
         ),
         Experiment(
+            "representation",
+            "representation",
+            "Table 3: context representations",
+            (Arm("Ours"), Arm("Ours+GT", {"context.encoder": "gt"})),
+            missing=("CORRO", "Ours+CORRO"),
+        ),
+        Experiment(
             "generative",
             "generative",
             "Table 4: generative models",

@@ -11,7 +11,6 @@ import torch
 from metadiffuser import pipeline
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.evaluation.rollout import infer_contexts
 from metadiffuser.runtime import resolve_device, seed_everything
 from metadiffuser.visualization import figures
 from metadiffuser.visualization.recording import record_episodes
@@ -26,7 +25,7 @@ def _planner_and_z(run_dir: Path, seed: int, warm_start: str = "expert"):
     planner = pipeline.load_planner(cfg, run, seed, resolve_device(cfg.device))
     gen = seed_everything(20_000 + seed)
     warm = load_datasets(run.data, family, family.test_tasks(), warm_start)
-    z = infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
+    z = pipeline.test_contexts(cfg, family, planner, warm, gen)
     return run, cfg, family, planner, z, gen
 
 
