@@ -3,6 +3,7 @@ the paper's numbers, and an experiment rerun recomputes nothing."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from metadiffuser.cli import main
@@ -54,5 +55,5 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     planner = pipeline.load_planner(cfg, run, 0, torch.device("cpu"))
     warm = load_datasets(run.data, family, family.test_tasks(), "random")
     z = pipeline.test_contexts(cfg, family, planner, warm, torch.Generator())
-    goals = torch.tensor([t.params for t in family.test_tasks()], dtype=torch.float32)
+    goals = torch.from_numpy(np.stack([t.params for t in family.test_tasks()]).astype(np.float32))
     assert torch.equal(z[:, :2], goals) and z[:, 2:].abs().sum() == 0
