@@ -56,6 +56,29 @@ def network_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
     return 1000 * (time.perf_counter() - t0) / repeats
 
 
+def guide_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
+    """Milliseconds of the guide's networks (R and P, forward + one backward) one planning step
+    needs: one gradient per guided denoising step, plus the final scoring of the candidates."""
+    from metadiffuser.diffusion.solvers import timesteps
+
+    if planner.guide is None:
+        return 0.0
+    B = n_envs * planner.cfg.n_candidates
+    H, D = planner.model.horizon, planner.obs_dim + planner.act_dim
+    x, z = torch.randn(B, H, D, device=planner.device), torch.randn(B, planner.model.context_dim, device=planner.device)
+    ks = timesteps(planner.diffusion, planner.opts, planner.warm_level())
+    guided = sum(1 for k in ks if k >= planner.opts.t_stopgrad) if planner.opts.guide_scale else 0
+    kt = torch.zeros(B, dtype=torch.long)
+    planner.guide.gradient(x, z, kt)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        for _ in range(guided):
+            planner.guide.gradient(x, z, kt)
+        with torch.no_grad():
+            planner.scorer.objective(x, z)
+    return 1000 * (time.perf_counter() - t0) / repeats
+
+
 def training_steps_per_second(cfg, run: pipeline.RunDir, seed: int, steps: int = 30) -> float:
     """Diffusion training throughput with the run's config (fresh weights, the run's data)."""
     from metadiffuser.diffusion.train import train_diffusion
@@ -92,6 +115,7 @@ def run_bench(run_dir: Path, settings: list[str], seed: int = 0, warm_start: str
         gen = seed_everything(10_000 + seed)
         rets, ms = pipeline.meta_test(cfg, family, planner, warm, seed, gen)
         net = network_ms(planner, len(test) * E)
+        gms = guide_ms(planner, len(test) * E)
         row = {
             "setting": text,
             **over,
@@ -102,10 +126,15 @@ def run_bench(run_dir: Path, settings: list[str], seed: int = 0, warm_start: str
             "fraction_of_oracle": fraction_of_oracle(float(rets.mean()), oracle),
             "ms_per_step": ms,
             "network_ms_per_step": net,
-            "overhead": ms / net - 1,
+            "guide_ms_per_step": gms,
+            "overhead": ms / net - 1,  # everything beyond the noise model
+            "overhead_beyond_networks": ms / (net + gms) - 1,  # beyond the noise model and the guide's R, P
         }
         rows.append(row)
-        log(f"[bench] {text:>14}: return {row['mean_return']:.3f} ({row['fraction_of_oracle']:.3f} of oracle), {ms:.1f} ms/step, overhead {100 * row['overhead']:.0f}%")
+        log(
+            f"[bench] {text:>14}: return {row['mean_return']:.3f} ({row['fraction_of_oracle']:.3f} of oracle), {ms:.1f} ms/step, "
+            f"overhead {100 * row['overhead']:.0f}% ({100 * row['overhead_beyond_networks']:.0f}% beyond all networks)"
+        )
     return rows
 
 
@@ -113,13 +142,14 @@ def bench_table(rows: list[dict], base: str | None = None) -> str:
     """Markdown: each setting's return and latency, and its speed-up and return relative to `base`."""
     ref = next((r for r in rows if r["setting"] == base), rows[0]) if rows else None
     lines = [
-        "| setting | network calls | return | fraction of oracle | ms / env step | network ms | overhead | speed-up | return vs base |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| setting | network calls | return | fraction of oracle | ms / env step | U-Net ms | guide ms | overhead vs U-Net | overhead vs all networks | speed-up | return vs base |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['setting']} | {r['network_calls']} | {r['mean_return']:.3f} +- {r['std_return']:.3f} | {r['fraction_of_oracle']:.3f} "
-            f"| {r['ms_per_step']:.1f} | {r['network_ms_per_step']:.1f} | {100 * r['overhead']:.0f}% "
+            f"| {r['ms_per_step']:.1f} | {r['network_ms_per_step']:.1f} | {r.get('guide_ms_per_step', 0.0):.1f} | {100 * r['overhead']:.0f}% "
+            f"| {100 * r.get('overhead_beyond_networks', r['overhead']):.0f}% "
             f"| {ref['ms_per_step'] / r['ms_per_step']:.1f}x | {r['fraction_of_oracle'] / ref['fraction_of_oracle']:.3f} |"
         )
     return "\n".join(lines)
