@@ -40,8 +40,8 @@ def test_training_writes_snapshots_and_progress(trained):
 def test_plain_actor_matches_sb3(trained):
     from stable_baselines3 import SAC
 
-    from metadiffuser.experts.sac import TaskSamplingEnv, load_train_state
     from metadiffuser.envs import get_family
+    from metadiffuser.experts.sac import TaskSamplingEnv, load_train_state
 
     family = get_family("hopper-param")
     model = SAC("MlpPolicy", TaskSamplingEnv(family, 0), buffer_size=400, policy_kwargs={"net_arch": [16, 16]}, device="cpu", batch_size=32)

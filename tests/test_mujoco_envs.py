@@ -34,7 +34,7 @@ def test_reward_matches_formula(name):
     family = get_family(name)
     n = 0
     for task in family.test_tasks()[:2]:
-        for before, after, a, r, term, trunc, obs, env in _random_rollout(family, task, 60, seed=task.index):
+        for before, after, a, r, _term, _trunc, obs, env in _random_rollout(family, task, 60, seed=task.index):
             dt = env.unwrapped.model.opt.timestep * env.unwrapped.frame_skip
             v = (after - before) / dt
             p = task.params

@@ -144,8 +144,8 @@ class MujocoFamily(TaskFamily):
 
     def expert_info(self) -> dict:
         """The shipped experts' metadata (training step and evaluation return of each role)."""
-        from metadiffuser.experts.store import ROLES, shipped_path
         from metadiffuser.checkpoint import read_meta
+        from metadiffuser.experts.store import ROLES, shipped_path
 
         paths = {role: shipped_path(self.name, role, self.experts_dir) for role in ROLES}
         return {role: read_meta(p) for role, p in paths.items() if p.exists()}

@@ -142,7 +142,8 @@ def bench_table(rows: list[dict], base: str | None = None) -> str:
     """Markdown: each setting's return and latency, and its speed-up and return relative to `base`."""
     ref = next((r for r in rows if r["setting"] == base), rows[0]) if rows else None
     lines = [
-        "| setting | network calls | return | fraction of oracle | ms / env step | U-Net ms | guide ms | overhead vs U-Net | overhead vs all networks | speed-up | return vs base |",
+        "| setting | network calls | return | fraction of oracle | ms / env step | U-Net ms | guide ms "
+        "| overhead vs U-Net | overhead vs all networks | speed-up | return vs base |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
