@@ -35,3 +35,24 @@ def test_config_json_roundtrip_and_unknown_keys():
     with pytest.raises(ValueError, match="unknown preset"):
         make_config("point-robot", "huge")
     assert cfg.section_hash("diffusion") != make_config("point-robot", "quick").section_hash("diffusion")
+
+
+@pytest.mark.parametrize("preset", ["quick", "cpu", "paper"])
+def test_every_family_preset_builds_a_working_planner_network(preset):
+    """Each env x preset gives a U-Net whose horizon fits its levels, and the paper's per-env knobs."""
+    pytest.importorskip("mujoco")
+    from metadiffuser.config import PAPER_SETTINGS
+    from metadiffuser.diffusion.train import build_unet
+    from metadiffuser.envs import available_families, get_family
+
+    for env in available_families():
+        cfg = make_config(env, preset)
+        fam = get_family(env)
+        net = build_unet(cfg.diffusion, fam.obs_dim, fam.act_dim, cfg.context.z_dim)
+        x = torch.zeros(2, cfg.diffusion.horizon, fam.obs_dim + fam.act_dim)
+        assert net(x, torch.zeros(2, dtype=torch.long), torch.zeros(2, cfg.context.z_dim)).shape == x.shape
+        if preset != "quick" and env in PAPER_SETTINGS:
+            ps = PAPER_SETTINGS[env]
+            assert (cfg.context.h, cfg.diffusion.horizon, cfg.diffusion.beta, cfg.planner.omega, cfg.planner.lam) == (
+                ps.h, ps.horizon, ps.beta, ps.omega, ps.lam
+            ), env
