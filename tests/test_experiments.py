@@ -36,7 +36,10 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     # an arm that trains: its own run dir, reusing the base run's data and context model
     assert main(["experiment", "generative", "--out", str(out), *FAST]) == 0
     log = capsys.readouterr().out
-    assert "[reuse] datasets" in log and "[reuse] context model" in log and "| UDiffuser |" in log
+    assert "[reuse] datasets" in log and "[reuse] context model" in log and "| UDiffuser |" in log and "| CVAE-Planner |" in log
+    import json
+
+    assert json.loads((out / "cvae-planner" / "results.json").read_text())[0]["method"] == "cvae-planner"
     # rerun: nothing is recomputed
     assert main(["experiment", "generative", "--out", str(out), *FAST]) == 0
     log = capsys.readouterr().out

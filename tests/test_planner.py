@@ -111,3 +111,30 @@ def test_bench_settings_parse_and_table():
     ]
     table = bench_table(rows, "ddpm")
     assert "| ddim:5 | 5 |" in table and "4.0x" in table and "0.944" in table
+
+
+def test_cvae_planner_learns_plans_and_keeps_the_state():
+    import dataclasses
+
+    from metadiffuser.baselines.cvae import CVAEPlanner, PlanCVAE, train_cvae
+    from metadiffuser.config import make_config
+    from metadiffuser.data.prepare import Ragged
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    # two tasks whose plans differ by the sign of the actions; z tells them apart
+    base = rng.standard_normal((50, 4, 4)).astype(np.float32)
+    plans = [base.copy(), base.copy()]
+    plans[0][..., 2:], plans[1][..., 2:] = 1.0, -1.0
+    z_bank = torch.stack([torch.full((4, 8), -1.0), torch.full((4, 8), 1.0)])
+    d = dataclasses.replace(make_config("point-robot", "quick").diffusion, horizon=4, steps=400, batch_size=64, lr=3e-3, generator="cvae", cvae_hidden=64)
+    model = train_cvae(d, Ragged.from_list(plans), z_bank, 2, 2, torch.Generator().manual_seed(0), torch.device("cpu"), progress=False)
+    assert isinstance(model, PlanCVAE)
+    p = _planner()
+    cp = CVAEPlanner(model, p.norms, p.context, p.cfg, 2, 2)
+    obs = np.array([[0.2, -0.4], [1.0, 0.5]], dtype=np.float32)
+    for task, sign in ((0, 1.0), (1, -1.0)):
+        x, scores = cp.plan(obs, z_bank[task, :2], torch.Generator().manual_seed(1))
+        assert x.shape == (2, 3, 4, 4) and scores.shape == (2, 3)
+        assert np.allclose(p.norms.obs.unnormalize(x[:, :, 0, :2].numpy()), obs[:, None], atol=1e-6)  # s_0 pinned
+        assert (x[..., 2:] * sign).mean() > 0.8  # the context picks the task's actions

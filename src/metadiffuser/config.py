@@ -18,7 +18,11 @@ PRESETS = ("quick", "cpu", "paper")
 
 # Fields added after runs already existed, with the value that means "as before": at that value
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
-LATE_FIELDS: dict[str, dict] = {"data": {"experts_dir": ""}, "context": {"encoder": "learned"}}
+LATE_FIELDS: dict[str, dict] = {
+    "data": {"experts_dir": ""},
+    "context": {"encoder": "learned"},
+    "diffusion": {"generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1},
+}
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,12 @@ class DiffusionConfig:
     ema_start: int = 500
     z_bank: int = 64  # contexts per train task, each from a random set of windows, to condition on
     z_windows: int = 8  # windows per bank context
+    # the plan generator: the conditional diffusion model, or the paper's CVAE-Planner baseline
+    # (same windows, z bank, batch, steps and lr; the fields below apply to it only)
+    generator: Literal["diffusion", "cvae"] = "diffusion"
+    cvae_latent: int = 16
+    cvae_hidden: int = 256
+    cvae_kl_weight: float = 0.1
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from metadiffuser.baselines.cvae import CVAEPlanner, PlanCVAE, train_cvae
 from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, load_module, module_tensors, read_meta, save_checkpoint
 from metadiffuser.config import Config, config_from_json
 from metadiffuser.context.ground_truth import gt_contexts
@@ -151,6 +152,8 @@ def family_of(cfg: Config):
 
 def method_name(cfg: Config) -> str:
     """beta = 1 never shows the model a context: that is the paper's UDiffuser."""
+    if cfg.diffusion.generator == "cvae":
+        return "cvae-planner"
     return "udiffuser" if cfg.diffusion.beta >= 1.0 else "metadiffuser"
 
 
@@ -267,7 +270,8 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     state = run.state(seed, "diffusion")
     if force:
         clear_state(state)
-    model, _ = train_diffusion(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every)
+    args = (cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every)
+    model = train_cvae(*args) if cfg.diffusion.generator == "cvae" else train_diffusion(*args)[0]
     writer.close()
     meta = {
         "kind": "diffusion",
@@ -289,10 +293,14 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
 def load_planner(cfg: Config, run: RunDir, seed: int, device: torch.device) -> Planner:
     context, norms = load_context(cfg, run, seed, device)
     tensors, meta = load_stage_checkpoint(cfg, run.diffusion_ckpt(seed), "diffusion", DIFFUSION_SECTIONS)
+    d = cfg.diffusion
+    if d.generator == "cvae":
+        cvae = PlanCVAE(d.horizon, meta["obs_dim"], meta["act_dim"], meta["z_dim"], d.cvae_latent, d.cvae_hidden)
+        load_module(cvae, tensors, "ema")
+        return CVAEPlanner(cvae.to(device).eval(), norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"])
     model = build_unet(cfg.diffusion, meta["obs_dim"], meta["act_dim"], meta["z_dim"])
     load_module(model, tensors, "ema")
     model = model.to(device).eval()
-    d = cfg.diffusion
     diffusion = GaussianDiffusion(d.n_steps, d.schedule, d.predict_epsilon)
     return Planner(model, diffusion, norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"], conditional=method_name(cfg) == "metadiffuser")
 

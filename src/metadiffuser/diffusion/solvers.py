@@ -60,7 +60,7 @@ def timesteps(diffusion: GaussianDiffusion, opts: SolverOptions, k_start: int | 
     return sorted(set(ks), reverse=True)
 
 
-def _randn(shape: torch.Size, device: torch.device, generator: torch.Generator | None) -> torch.Tensor:
+def randn_on(shape: torch.Size, device: torch.device, generator: torch.Generator | None) -> torch.Tensor:
     """Standard normal noise from `generator` (drawn on its device, then moved), so a CPU-seeded
     generator also drives sampling on a GPU."""
     if generator is None or generator.device == device:
@@ -110,7 +110,7 @@ def sample(
     `x_init` is the starting x at level `k_start` (default: pure noise at K - 1); a warm start
     passes a previous plan re-noised to an intermediate level."""
     device = cond.device
-    x = x_init if x_init is not None else _randn(cond.shape, device, generator)
+    x = x_init if x_init is not None else randn_on(cond.shape, device, generator)
     x = pin(x, cond, mask)
     ks = timesteps(diffusion, opts, k_start)
     ab = diffusion.alpha_bar.to(device)
@@ -135,7 +135,7 @@ def sample(
         k_next = ks[i + 1] if i + 1 < len(ks) else -1
         if k_next < 0:
             return x0
-        noise = _randn(x.shape, device, generator)
+        noise = randn_on(x.shape, device, generator)
         if opts.solver == "ddpm":
             mean, var = diffusion.posterior(x0, x, kt)
             x = mean + opts.temperature * var.sqrt() * noise

@@ -1,0 +1,1 @@
+"""Baselines that share MetaDiffuser's data, context model and meta-test loop."""
