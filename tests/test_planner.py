@@ -138,3 +138,14 @@ def test_cvae_planner_learns_plans_and_keeps_the_state():
         assert x.shape == (2, 3, 4, 4) and scores.shape == (2, 3)
         assert np.allclose(p.norms.obs.unnormalize(x[:, :, 0, :2].numpy()), obs[:, None], atol=1e-6)  # s_0 pinned
         assert (x[..., 2:] * sign).mean() > 0.8  # the context picks the task's actions
+
+
+def test_no_cfg_when_the_null_context_was_never_trained():
+    """beta = 0 leaves the unconditional branch untrained: omega must not mix it in."""
+    p = _planner()
+    p0 = Planner(p.model, p.diffusion, p.norms, p.context, p.cfg, 2, 2, conditional=True, uncond_trained=False)
+    x, k, z = torch.randn(3, 4, 4), torch.tensor([0, 2, 4]), torch.randn(3, 8)
+    with torch.no_grad():
+        assert torch.allclose(p0.denoiser(z)(x, k), p.model(x, k, z))
+        assert not torch.allclose(p.denoiser(z)(x, k), p.model(x, k, z))
+    assert p0.with_config(p.cfg).uncond_trained is False

@@ -302,7 +302,9 @@ def load_planner(cfg: Config, run: RunDir, seed: int, device: torch.device) -> P
     load_module(model, tensors, "ema")
     model = model.to(device).eval()
     diffusion = GaussianDiffusion(d.n_steps, d.schedule, d.predict_epsilon)
-    return Planner(model, diffusion, norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"], conditional=method_name(cfg) == "metadiffuser")
+    return Planner(
+        model, diffusion, norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"], conditional=method_name(cfg) == "metadiffuser", uncond_trained=d.beta > 0
+    )
 
 
 # --------------------------------------------------------------------------- evaluate

@@ -46,10 +46,14 @@ class Planner:
         obs_dim: int,
         act_dim: int,
         conditional: bool = True,
+        uncond_trained: bool = True,
     ):
         self.model, self.diffusion, self.norms, self.context, self.cfg = model, diffusion, norms, context, cfg
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.conditional = conditional
+        # A model trained with context dropout beta = 0 has never seen the null context: its
+        # unconditional output is untrained, so classifier-free guidance is off (omega acts as 1).
+        self.uncond_trained = uncond_trained
         self.opts = solver_options(cfg)
         self.device = next(model.parameters()).device
         self.mask = first_state_mask(model.horizon, obs_dim, act_dim).to(self.device)
@@ -60,7 +64,7 @@ class Planner:
 
     def with_config(self, cfg: PlannerConfig) -> Planner:
         """The same trained models planning with other settings (solver, steps, omega, ...)."""
-        return Planner(self.model, self.diffusion, self.norms, self.context, cfg, self.obs_dim, self.act_dim, self.conditional)
+        return Planner(self.model, self.diffusion, self.norms, self.context, cfg, self.obs_dim, self.act_dim, self.conditional, self.uncond_trained)
 
     def network_calls_per_plan(self, warm: bool = True) -> int:
         """Noise-model evaluations one plan needs (CFG's two branches share one batched call);
@@ -71,7 +75,7 @@ class Planner:
 
     def denoiser(self, z: torch.Tensor):
         """x, k -> network output, with classifier-free guidance folded in."""
-        omega = self.cfg.omega
+        omega = self.cfg.omega if self.uncond_trained else 1.0
 
         def fn(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
             if not self.conditional:
