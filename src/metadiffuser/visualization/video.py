@@ -33,7 +33,8 @@ def render_episode(family, task, planner, z: torch.Tensor, out_stem: Path, gener
 
     from metadiffuser.planning.planner import ReplanningPolicy
 
-    env = family.make_env(task, render_mode="rgb_array", width=size, height=size)
+    # the assets' tracking camera follows the body (the default free camera lets it run out of view)
+    env = family.make_env(task, render_mode="rgb_array", width=size, height=size, camera_name="track")
     obs, _ = env.reset(seed=0)
     policy = ReplanningPolicy(planner, z, generator)
     frames = [env.render()]
@@ -52,5 +53,5 @@ def render_episode(family, task, planner, z: torch.Tensor, out_stem: Path, gener
         imageio.mimwrite(path, frames, fps=int(round(1 / env.unwrapped.dt)))
     except ImportError:
         path = Path(str(out_stem) + ".gif")
-        imageio.mimwrite(path, frames[::2], duration=2 * env.unwrapped.dt)
+        imageio.mimwrite(path, frames[::2], duration=2 * env.unwrapped.dt, loop=0)
     return path
