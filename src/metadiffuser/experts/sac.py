@@ -128,14 +128,10 @@ def evaluate_policy(family: MujocoFamily, policy, seed: int = 777) -> float:
 
 
 # --------------------------------------------------------------------------- training state
-def _ent_optimizer(model):
-    return model.ent_coef_optimizer
-
-
 def save_train_state(path: Path, model, cfg: ExpertConfig) -> None:
     tensors = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
     groups = {}
-    for name, opt in (("actor_opt", model.actor.optimizer), ("critic_opt", model.critic.optimizer), ("ent_opt", _ent_optimizer(model))):
+    for name, opt in (("actor_opt", model.actor.optimizer), ("critic_opt", model.critic.optimizer), ("ent_opt", model.ent_coef_optimizer)):
         t, g = optimizer_tensors(name, opt)
         tensors.update(t)
         groups[name] = g
@@ -165,7 +161,7 @@ def load_train_state(path: Path, model, cfg: ExpertConfig) -> int:
     groups = meta["param_groups"]
     load_optimizer("actor_opt", model.actor.optimizer, tensors, groups["actor_opt"])
     load_optimizer("critic_opt", model.critic.optimizer, tensors, groups["critic_opt"])
-    load_optimizer("ent_opt", _ent_optimizer(model), tensors, groups["ent_opt"])
+    load_optimizer("ent_opt", model.ent_coef_optimizer, tensors, groups["ent_opt"])
     with torch.no_grad():
         model.log_ent_coef.copy_(tensors["log_ent_coef"])
     rb = model.replay_buffer

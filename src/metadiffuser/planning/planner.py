@@ -16,7 +16,7 @@ from metadiffuser.context.models import ContextModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
 from metadiffuser.diffusion.guidance import Guide, RewardGuide, cfg_combine, dual_guide
 from metadiffuser.diffusion.process import GaussianDiffusion
-from metadiffuser.diffusion.solvers import SolverOptions, sample
+from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample, timesteps
 from metadiffuser.diffusion.train import first_state_mask
 from metadiffuser.nn.temporal_unet import TemporalUnet
 
@@ -69,8 +69,6 @@ class Planner:
     def network_calls_per_plan(self, warm: bool = True) -> int:
         """Noise-model evaluations one plan needs (CFG's two branches share one batched call);
         with `warm`, a warm-started re-plan's (every step after an episode's first)."""
-        from metadiffuser.diffusion.solvers import timesteps
-
         return len(timesteps(self.diffusion, self.opts, self.warm_level() if warm else None))
 
     def denoiser(self, z: torch.Tensor):
@@ -102,8 +100,7 @@ class Planner:
         k = self.warm_level()
         shifted = torch.cat([previous[:, 1:], previous[:, -1:]], dim=1)
         kt = torch.full((shifted.shape[0],), k, dtype=torch.long, device=shifted.device)
-        noise = torch.randn(shifted.shape, generator=generator, device=generator.device if generator is not None else shifted.device)
-        return self.diffusion.q_sample(shifted, kt, noise.to(shifted.device)), k
+        return self.diffusion.q_sample(shifted, kt, randn_on(shifted.shape, shifted.device, generator)), k
 
     @torch.no_grad()
     def plan(

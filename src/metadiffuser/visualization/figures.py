@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from metadiffuser.context.pretrain import encode_task_windows  # noqa: E402
-from metadiffuser.data.prepare import normalize_transitions  # noqa: E402
+from metadiffuser.data.prepare import normalize_plans, normalize_transitions  # noqa: E402
 from metadiffuser.data.windows import context_windows  # noqa: E402
 from metadiffuser.diffusion.guidance import DynamicsGuide  # noqa: E402
 from metadiffuser.planning.planner import Planner  # noqa: E402
@@ -100,12 +100,10 @@ def plan_vs_real(family, episodes: dict[str, RecordedEpisode], steps: list[int],
 
 def model_discrepancy(planner: Planner, episode: RecordedEpisode, z: torch.Tensor) -> float:
     """Mean zeta (the dynamics model's discrepancy, normalised units) of an episode's plans."""
-    x = torch.as_tensor(episode.plans, dtype=torch.float32)
-    o = planner.obs_dim
-    xn = torch.cat([torch.as_tensor(planner.norms.obs.normalize(x[..., :o].numpy())), torch.as_tensor(planner.norms.act.normalize(x[..., o:].numpy()))], -1)
-    guide = DynamicsGuide(planner.context.dynamics, o)
+    xn = torch.from_numpy(normalize_plans(np.asarray(episode.plans, dtype=np.float32), planner.norms, planner.obs_dim))
+    guide = DynamicsGuide(planner.context.dynamics, planner.obs_dim)
     with torch.no_grad():
-        return float(guide.objective(xn.float(), z.expand(len(xn), -1)).mean())
+        return float(guide.objective(xn, z.expand(len(xn), -1)).mean())
 
 
 def context_pca(family, planner: Planner, warm: dict[str, list], n_windows: int, n_sets: int, generator: torch.Generator):
