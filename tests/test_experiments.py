@@ -60,3 +60,34 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     z = pipeline.test_contexts(cfg, family, planner, warm, torch.Generator())
     goals = torch.from_numpy(np.stack([t.params for t in family.test_tasks()]).astype(np.float32))
     assert torch.equal(z[:, :2], goals) and z[:, 2:].abs().sum() == 0
+    assert "| Ours+CORRO |" in (out / "representation.md").read_text()
+    assert pipeline.load_config(pipeline.RunDir(out / "ours-corro")).context.encoder == "corro"
+
+
+def test_prompt_dt_run_serves_main_and_warm_start(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "exp"
+    flags = [*FAST[:-4], "--eval.episodes_per_task", "1"]  # all three warm-start qualities
+    assert main(["experiment", "main", "--out", str(out), *flags]) == 0
+    assert main(["experiment", "warm-start", "--out", str(out), *flags]) == 0
+    log = capsys.readouterr().out
+    assert log.count("[train] prompt-dt seed 0") == 1
+    table = (out / "warm-start.md").read_text()
+    for row in ("Prompt-DT expert", "Prompt-DT random", "MetaDiffuser medium"):
+        assert f"| {row} |" in table
+    recs = json.loads((out / "prompt-dt" / "results.json").read_text())
+    assert {r["method"] for r in recs} == {"prompt-dt"} and {r["warm_start"] for r in recs} == {"expert", "medium", "random"}
+    assert "| Prompt-DT |" in (out / "main.md").read_text()
+
+
+@pytest.mark.parametrize("name", ["context-drop", "diffusion-steps", "guidance-weight", "history", "train-data"])
+def test_remaining_experiments_run_quick(tmp_path, name):
+    out = tmp_path / "exp"
+    assert main(["experiment", name, "--out", str(out), *FAST, "--diffusion.n_steps", "5"]) == 0
+    exp = get_experiment(name)
+    text = (out / f"{name}.md").read_text()
+    for arm in exp.arms:
+        assert f"| {arm.column} |" in text
+    rows = (out / f"{name}.csv").read_text().strip().splitlines()
+    assert len(rows) == len(exp.arms) + 1

@@ -82,6 +82,11 @@ def stage_main(stage: str, argv: list[str]) -> int:
         pipeline.check_data(run)
         pipeline.save_config(run, cfg, force=known.force)
         fn = pipeline.pretrain if stage == "pretrain" else pipeline.train
+        if cfg.agent == "prompt-dt":
+            if stage == "pretrain":
+                print("metadiffuser pretrain: Prompt-DT has no context model to pretrain; `train` trains it")
+                return 0
+            fn = pipeline.train_prompt_dt_stage
         for seed in cfg.seeds:
             fn(cfg, run, seed, force=known.force, progress=progress)
     elif stage == "evaluate":

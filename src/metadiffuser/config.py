@@ -20,7 +20,7 @@ PRESETS = ("quick", "cpu", "paper")
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
 LATE_FIELDS: dict[str, dict] = {
     "data": {"experts_dir": ""},
-    "context": {"encoder": "learned"},
+    "context": {"encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1},
     "diffusion": {"generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1},
 }
 
@@ -38,7 +38,9 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class ContextConfig:
-    encoder: Literal["learned", "gt"] = "learned"  # gt: the task's true parameters as z (Ours+GT)
+    # learned: the paper's E (eq. 1); gt: the task's true parameters as z (Ours+GT); corro: a
+    # CORRO-style contrastive encoder (Ours+CORRO), R and P then fit on its z
+    encoder: Literal["learned", "gt", "corro"] = "learned"
     h: int = 4  # transitions per context window
     z_dim: int = 64
     enc_hidden: int = 128
@@ -51,6 +53,8 @@ class ContextConfig:
     batch_tasks: int = 64
     steps: int = 8000
     lr: float = 1e-3  # the paper's 2e-4 is for its 1000 epochs; the cpu budget needs faster steps
+    corro_negatives: int = 16  # encoder = corro: relabelled negatives per anchor
+    corro_temperature: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -104,9 +108,30 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class PromptDTConfig:
+    """The Prompt-DT baseline (agent = "prompt-dt"). The defaults are the cpu preset: the
+    original's depth, heads, context and prompt at half its width (128), ~0.07 s a step on one
+    core; the `paper` preset restores the original's width, batch, steps and lr."""
+
+    embed_dim: int = 64
+    n_layer: int = 3
+    n_head: int = 1
+    context: int = 20  # K: steps of history the transformer sees
+    prompt_len: int = 5  # steps of the task's stored trajectory prepended as the prompt
+    dropout: float = 0.1
+    batch_size: int = 16
+    steps: int = 5000
+    lr: float = 3e-4  # the original's 1e-4 is for 20x the steps
+    warmup_steps: int = 500
+    weight_decay: float = 1e-4
+
+
+@dataclass(frozen=True)
 class Config:
     env: str = "point-robot"
     preset: str = "cpu"
+    # planner: MetaDiffuser and its ablations / generators; prompt-dt: the Prompt-DT baseline
+    agent: Literal["planner", "prompt-dt"] = "planner"
     seeds: tuple[int, ...] = (0,)
     device: str = "cpu"  # "cpu", "cuda", "cuda:1", ... or "auto"
     threads: int = 0  # torch CPU threads (0: torch's default)
@@ -116,6 +141,7 @@ class Config:
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    prompt_dt: PromptDTConfig = field(default_factory=PromptDTConfig)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -203,6 +229,7 @@ def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
             diffusion=_replace(cfg.diffusion, steps=60, batch_size=32, dim=8, n_steps=5, z_bank=4, ema_start=10, ema_every=5),
             planner=_replace(cfg.planner, n_candidates=2, t_stopgrad=1),
             eval=_replace(cfg.eval, episodes_per_task=1, context_windows=4),
+            prompt_dt=_replace(cfg.prompt_dt, embed_dim=16, n_layer=1, steps=20, batch_size=8, warmup_steps=5),
         )
         if mujoco and fs is not None:  # the family's h and H at tiny width, so shapes are exercised
             cfg = _replace(cfg, context=_replace(cfg.context, h=fs.h), diffusion=_replace(cfg.diffusion, horizon=fs.horizon, dim_mults=(1, 2, 4)))
@@ -219,6 +246,7 @@ def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
             diffusion=_replace(cfg.diffusion, steps=1_000_000, batch_size=32, lr=2e-4, dim_mults=(1, 2, 4), ema_start=2000),
             planner=_replace(cfg.planner, n_candidates=64),
             eval=_replace(cfg.eval, episodes_per_task=5),
+            prompt_dt=_replace(cfg.prompt_dt, embed_dim=128, steps=100_000, lr=1e-4, warmup_steps=10_000),
         )
         if fs is not None:
             cfg = _apply_family(cfg, fs)
@@ -233,7 +261,14 @@ def config_from_json(d: dict) -> Config:
         unknown = set(data) - set(fields)
         if unknown:
             raise ValueError(f"unknown config key(s) for {cls.__name__}: {', '.join(sorted(unknown))}")
-        sub = {"data": DataConfig, "context": ContextConfig, "diffusion": DiffusionConfig, "planner": PlannerConfig, "eval": EvalConfig}
+        sub = {
+            "data": DataConfig,
+            "context": ContextConfig,
+            "diffusion": DiffusionConfig,
+            "planner": PlannerConfig,
+            "eval": EvalConfig,
+            "prompt_dt": PromptDTConfig,
+        }
         kw = {}
         for name, value in data.items():
             if cls is Config and name in sub:

@@ -4,6 +4,7 @@
     <out>/data/                            Minari datasets + index.json (collect)
     <out>/seed_<s>/context.safetensors     E, R, P + normalisers (pretrain), .json metadata beside
     <out>/seed_<s>/diffusion.safetensors   EMA noise model (train)
+    <out>/seed_<s>/prompt_dt.safetensors   the Prompt-DT baseline instead (agent = prompt-dt)
     <out>/tb/                              TensorBoard logs
     <out>/results.json, report.md, results.csv   (evaluate)
 
@@ -23,6 +24,7 @@ import torch
 from tqdm.auto import tqdm
 
 from metadiffuser.baselines.cvae import CVAEPlanner, PlanCVAE, train_cvae
+from metadiffuser.baselines.prompt_dt import PromptDT, PromptDTPolicy, Segments, train_prompt_dt, warm_start_prompts
 from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, load_module, module_tensors, read_meta, save_checkpoint
 from metadiffuser.config import Config, config_from_json
 from metadiffuser.context.ground_truth import gt_contexts
@@ -30,7 +32,7 @@ from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import encode_task_windows, pretrain_context
 from metadiffuser.data.collect import collect_task, make_behaviour_policies
 from metadiffuser.data.episodes import QUALITIES, DatasetError
-from metadiffuser.data.normalizer import TrajectoryNormalizers
+from metadiffuser.data.normalizer import Normalizer, TrajectoryNormalizers
 from metadiffuser.data.prepare import context_arrays, fit_normalizers, plan_arrays
 from metadiffuser.data.storage import load_datasets, read_index, save_collection
 from metadiffuser.diffusion.process import GaussianDiffusion
@@ -45,6 +47,7 @@ from metadiffuser.runtime import resolve_device, seed_everything, set_threads, t
 CONTEXT_SECTIONS = ("data", "context")
 RUNTIME_KEYS = ("seeds", "threads", "device", "save_every")  # may change between invocations of one run
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
+PROMPT_DT_SECTIONS = ("data", "prompt_dt")
 
 
 class RunDir:
@@ -67,6 +70,9 @@ class RunDir:
 
     def diffusion_ckpt(self, seed: int) -> Path:
         return self.seed_dir(seed) / "diffusion.safetensors"
+
+    def prompt_dt_ckpt(self, seed: int) -> Path:
+        return self.seed_dir(seed) / "prompt_dt.safetensors"
 
     def state(self, seed: int, stage: str) -> Path:
         """The periodic training state of a stage in progress (removed when the stage is done)."""
@@ -152,6 +158,8 @@ def family_of(cfg: Config):
 
 def method_name(cfg: Config) -> str:
     """beta = 1 never shows the model a context: that is the paper's UDiffuser."""
+    if cfg.agent == "prompt-dt":
+        return "prompt-dt"
     if cfg.diffusion.generator == "cvae":
         return "cvae-planner"
     return "udiffuser" if cfg.diffusion.beta >= 1.0 else "metadiffuser"
@@ -235,7 +243,7 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
 def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device) -> tuple[ContextModel, TrajectoryNormalizers]:
     tensors, meta = load_stage_checkpoint(cfg, run.context_ckpt(seed), "context", CONTEXT_SECTIONS)
     c = cfg.context
-    model = ContextModel(meta["obs_dim"], meta["act_dim"], c.h, c.z_dim, c.enc_hidden, c.model_hidden)
+    model = ContextModel(meta["obs_dim"], meta["act_dim"], c.h, c.z_dim, c.enc_hidden, c.model_hidden, c.encoder)
     load_module(model, tensors, "model")
     return model.to(device).eval(), TrajectoryNormalizers.from_state_dict(tensors)
 
@@ -307,6 +315,76 @@ def load_planner(cfg: Config, run: RunDir, seed: int, device: torch.device) -> P
     )
 
 
+# --------------------------------------------------------------------------- Prompt-DT (baseline)
+def train_prompt_dt_stage(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+    """The Prompt-DT baseline on the training tasks' expert trajectories (its `train` stage)."""
+    ckpt = run.prompt_dt_ckpt(seed)
+    h = cfg.section_hash(*PROMPT_DT_SECTIONS)
+    if _done(ckpt, "prompt-dt", cfg, PROMPT_DT_SECTIONS, force):
+        log(f"[train] {ckpt} matches the config; skipping")
+        return
+    family = family_of(cfg)
+    expert = load_datasets(run.data, family, family.train_tasks(), "expert")
+    obs_norm = fit_normalizers(expert).obs
+    returns = np.array([e.episode_return for ds in expert for e in ds.episodes])
+    scale = float(max(np.abs(returns).max(), 1e-6))
+    segments = Segments.from_datasets(expert, obs_norm, scale)
+    gen = seed_everything(seed + 2)
+    device = resolve_device(cfg.device)
+    model = PromptDT(family.obs_dim, family.act_dim, cfg.prompt_dt, family.episode_length)
+    writer = tb_writer(run.tb(f"seed_{seed}/prompt_dt"))
+    state = run.state(seed, "prompt_dt")
+    if force:
+        clear_state(state)
+    t0 = time.time()
+    model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, gen, device, writer, progress, state, h, cfg.save_every)
+    writer.close()
+    meta = {
+        "kind": "prompt-dt",
+        "config_hash": h,
+        "env": cfg.env,
+        "seed": seed,
+        "obs_dim": family.obs_dim,
+        "act_dim": family.act_dim,
+        "max_ep_len": family.episode_length,
+        "return_scale": scale,
+        "target_return": float(returns.max()),  # a fixed target, as the original's per-env constant
+        "sections": {n: cfg.section(n) for n in PROMPT_DT_SECTIONS},
+        "train_seconds": time.time() - t0,
+    }
+    save_checkpoint(ckpt, {**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
+    clear_state(state)
+    log(f"[train] prompt-dt seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+
+
+class PromptDTAgent:
+    """A trained Prompt-DT and what its policy needs at meta-test time."""
+
+    def __init__(self, model: PromptDT, obs_norm: Normalizer, meta: dict):
+        self.model, self.obs_norm, self.meta = model, obs_norm, meta
+
+    def policy(self, warm: list, episodes_per_task: int, generator: torch.Generator) -> PromptDTPolicy:
+        scale = self.meta["return_scale"]
+        prompts = warm_start_prompts(warm, episodes_per_task, self.obs_norm, scale, self.model.prompt_len, generator)
+        return PromptDTPolicy(self.model, self.obs_norm, prompts, self.meta["target_return"], scale)
+
+
+def load_prompt_dt(cfg: Config, run: RunDir, seed: int, device: torch.device) -> PromptDTAgent:
+    tensors, meta = load_stage_checkpoint(cfg, run.prompt_dt_ckpt(seed), "prompt-dt", PROMPT_DT_SECTIONS)
+    model = PromptDT(meta["obs_dim"], meta["act_dim"], cfg.prompt_dt, meta["max_ep_len"])
+    load_module(model, tensors, "model")
+    return PromptDTAgent(model.to(device).eval(), Normalizer.from_state_dict(tensors, "obs"), meta)
+
+
+def load_agent(cfg: Config, run: RunDir, seed: int, device: torch.device):
+    """What `evaluate` rolls out: a Planner (MetaDiffuser, its ablations, CVAE) or Prompt-DT."""
+    return load_prompt_dt(cfg, run, seed, device) if cfg.agent == "prompt-dt" else load_planner(cfg, run, seed, device)
+
+
+def trained_sections(cfg: Config) -> tuple[str, ...]:
+    return PROMPT_DT_SECTIONS if cfg.agent == "prompt-dt" else DIFFUSION_SECTIONS
+
+
 # --------------------------------------------------------------------------- evaluate
 def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:
     family = family_of(cfg)
@@ -319,7 +397,7 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
     warm = {q: load_datasets(run.data, family, test, q) for q in cfg.eval.warm_starts}
     # finished (seed, warm-start) evaluations of an interrupted call are kept and skipped
     partial_path = run.root / f"evaluate{'-' + tag if tag else ''}.partial.json"
-    key = {"eval": asdict(cfg.eval), "planner": asdict(cfg.planner), "hash": cfg.section_hash(*DIFFUSION_SECTIONS)}
+    key = {"eval": asdict(cfg.eval), "planner": asdict(cfg.planner), "hash": cfg.section_hash(*trained_sections(cfg))}
     done = {}
     if partial_path.exists():
         partial = json.loads(partial_path.read_text())
@@ -334,7 +412,7 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
                 log(f"[evaluate] seed {seed} {q:>6}: kept from the interrupted evaluation")
                 continue
             if planner is None:
-                planner = load_planner(cfg, run, seed, device)
+                planner = load_agent(cfg, run, seed, device)
             gen = seed_everything(10_000 + 1000 * seed + QUALITIES.index(q))
             rets, ms = meta_test(cfg, family, planner, warm[q], seed, gen, desc=f"eval seed {seed} {q}" if progress else None)
             rec = make_record(cfg.env, method, q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner))
@@ -358,12 +436,16 @@ def test_contexts(cfg: Config, family, planner: Planner, warm: list, gen: torch.
     return infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
 
 
-def meta_test(cfg: Config, family, planner: Planner, warm: list, seed: int, gen: torch.Generator, desc: str | None = None) -> tuple[np.ndarray, float]:
-    """Returns [n_test, E] of `planner` on the test tasks with contexts from the `warm` datasets,
-    and its milliseconds per env step (all episodes in one batch)."""
+def meta_test(cfg: Config, family, planner, warm: list, seed: int, gen: torch.Generator, desc: str | None = None) -> tuple[np.ndarray, float]:
+    """Returns [n_test, E] of `planner` (a Planner or a PromptDTAgent) on the test tasks, given
+    the `warm` datasets (contexts, or prompts), and its milliseconds per env step (all episodes
+    in one batch)."""
     E = cfg.eval.episodes_per_task
-    z = test_contexts(cfg, family, planner, warm, gen)
-    policy = TimedPolicy(ReplanningPolicy(planner, z.repeat_interleave(E, dim=0), gen))
+    if isinstance(planner, PromptDTAgent):
+        policy = TimedPolicy(planner.policy(warm, E, gen))
+    else:
+        z = test_contexts(cfg, family, planner, warm, gen)
+        policy = TimedPolicy(ReplanningPolicy(planner, z.repeat_interleave(E, dim=0), gen))
     rets = run_episodes(family, family.test_tasks(), policy, E, seed=1000 * seed, desc=desc)
     return rets, policy.ms_per_call
 
@@ -423,6 +505,9 @@ def run_all(cfg: Config, out: Path, force: bool = False, log=print, progress: bo
         reuse_from(reuse, run, cfg, log)
     collect(cfg, run, force=force, log=log, progress=progress)
     for seed in cfg.seeds:
+        if cfg.agent == "prompt-dt":
+            train_prompt_dt_stage(cfg, run, seed, force=force, log=log, progress=progress)
+            continue
         pretrain(cfg, run, seed, force=force, log=log, progress=progress)
         train(cfg, run, seed, force=force, log=log, progress=progress)
     return evaluate(cfg, run, log=log, progress=progress)

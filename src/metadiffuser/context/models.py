@@ -58,10 +58,17 @@ class DynamicsModel(nn.Module):
 class ContextModel(nn.Module):
     """E, R and P trained together; R and P later serve as the dual guide's classifiers."""
 
-    def __init__(self, obs_dim: int, act_dim: int, h: int, z_dim: int = 64, enc_hidden: int = 128, model_hidden: int = 256):
+    def __init__(
+        self, obs_dim: int, act_dim: int, h: int, z_dim: int = 64, enc_hidden: int = 128, model_hidden: int = 256, encoder: str = "learned"
+    ):
         super().__init__()
         self.obs_dim, self.act_dim, self.h, self.z_dim = obs_dim, act_dim, h, z_dim
-        self.encoder = ContextEncoder(2 * obs_dim + act_dim + 1, h, z_dim, enc_hidden)
+        if encoder == "corro":  # Ours+CORRO: the contrastive encoder, same interface
+            from metadiffuser.context.corro import CorroEncoder
+
+            self.encoder = CorroEncoder(2 * obs_dim + act_dim + 1, h, z_dim, enc_hidden)
+        else:
+            self.encoder = ContextEncoder(2 * obs_dim + act_dim + 1, h, z_dim, enc_hidden)
         self.reward = RewardModel(obs_dim, act_dim, z_dim, model_hidden)
         self.dynamics = DynamicsModel(obs_dim, act_dim, z_dim, model_hidden)
 

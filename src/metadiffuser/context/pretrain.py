@@ -8,6 +8,7 @@ import torch
 from tqdm.auto import tqdm
 
 from metadiffuser.config import ContextConfig
+from metadiffuser.context.corro import RelabelModel, corro_losses
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.resume import TrainingState, run_steps
@@ -35,20 +36,33 @@ def pretrain_context(
 ) -> ContextModel:
     """Trains E, R, P jointly; with `state_path`, checkpoints every `save_every` steps and
     resumes from there (bit-identical on CPU). With `fixed_z` [n_tasks, z_dim] (Ours+GT) the
-    contexts are given and only R and P learn."""
-    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    contexts are given and only R and P learn. With `encoder = "corro"` the encoder learns by
+    CORRO's InfoNCE alone and R, P learn on its (detached) z."""
+    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, cfg.encoder).to(device)
+    modules: dict = {"model": model}
+    corro = cfg.encoder == "corro"
+    if corro:
+        modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(device)
+    opt = torch.optim.Adam([p for m in modules.values() for p in m.parameters()], lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
     bar = tqdm(total=cfg.steps, desc="pretrain context", disable=not progress, mininterval=1.0)
-    state = TrainingState(state_path, config_hash, {"model": model}, {"opt": opt}, {"gen": generator})
+    state = TrainingState(state_path, config_hash, modules, {"opt": opt}, {"gen": generator})
 
     def step_fn(step: int) -> None:
         tasks = torch.randint(0, trans.n_tasks, (cfg.batch_tasks,), generator=generator)
         quality = torch.randint(0, n_q, (cfg.batch_tasks,), generator=generator)
         n_win = int(torch.randint(1, cfg.max_windows + 1, (1,), generator=generator))
         w = windows.sample(tasks * n_q + quality, n_win, generator).to(device)
-        s, a, r, s2 = split_transitions(trans.sample(tasks, cfg.targets_per_task, generator).to(device), obs_dim, act_dim)
-        losses = model.losses(w, s, a, r, s2) if fixed_z is None else model.losses_from_z(fixed_z[tasks].to(device), s, a, r, s2)
+        tr = trans.sample(tasks, cfg.targets_per_task, generator).to(device)
+        s, a, r, s2 = split_transitions(tr, obs_dim, act_dim)
+        if fixed_z is not None:
+            losses = model.losses_from_z(fixed_z[tasks].to(device), s, a, r, s2)
+        elif corro:
+            losses = model.losses_from_z(model.encode(w).detach(), s, a, r, s2)
+            extra = corro_losses(model.encoder, modules["relabel"], tasks.to(device), tr, trans.n_tasks, cfg.corro_negatives, cfg.corro_temperature, generator)
+            losses = {**losses, **extra, "total": losses["total"] + extra["nce"] + extra["relabel"]}
+        else:
+            losses = model.losses(w, s, a, r, s2)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()

@@ -24,7 +24,10 @@ BatchPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 def run_episodes(
     family: TaskFamily, tasks: list[Task], policy: BatchPolicy, episodes_per_task: int, seed: int, desc: str | None = None
 ) -> np.ndarray:
-    """Returns [n_tasks, episodes_per_task]. Env j = (task j // E, episode j % E), reset with seed + j."""
+    """Returns [n_tasks, episodes_per_task]. Env j = (task j // E, episode j % E), reset with seed + j.
+    A policy with an `observe(rewards, env_indices)` method is told each step's rewards (Prompt-DT
+    needs them for its return-to-go)."""
+    observe = getattr(policy, "observe", None)
     E = episodes_per_task
     envs = [family.make_env(tasks[j // E]) for j in range(len(tasks) * E)]
     obs = np.stack([env.reset(seed=seed + j)[0] for j, env in enumerate(envs)]).astype(np.float32)
@@ -33,13 +36,16 @@ def run_episodes(
     bar = tqdm(total=family.episode_length, desc=desc, disable=desc is None, leave=False, mininterval=1.0)
     while len(active):
         actions = policy(obs[active], active)
-        still = []
-        for a, j in zip(actions, active):
+        still, rewards = [], np.zeros(len(active))
+        for k, (a, j) in enumerate(zip(actions, active)):
             o, r, term, trunc, _ = envs[j].step(a)
             obs[j] = o
             returns[j] += r
+            rewards[k] = r
             if not (term or trunc):
                 still.append(j)
+        if observe is not None:
+            observe(rewards, active)
         active = np.asarray(still, dtype=int)
         bar.update(1)
     bar.close()
@@ -54,6 +60,8 @@ class TimedPolicy:
 
     def __init__(self, policy: BatchPolicy):
         self.policy, self.calls, self.seconds = policy, 0, 0.0
+        if hasattr(policy, "observe"):
+            self.observe = policy.observe
 
     def __call__(self, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()

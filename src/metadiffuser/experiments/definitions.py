@@ -16,11 +16,19 @@ class Arm:
     overrides: dict = field(default_factory=dict)  # dotted config keys -> values
     warm_start: str = "expert"  # which warm-start records form the row
     oracle: bool = False  # the row is the Oracle's return (no run of its own)
+    run: str = ""  # run directory shared by arms that differ only in the rows they read ("": the slug)
 
     @property
     def slug(self) -> str:
         s = self.column.lower().replace("=", "").replace("+", "-").replace(" ", "-").replace(".", "p")
         return "".join(c for c in s if c.isalnum() or c == "-")
+
+    @property
+    def run_name(self) -> str:
+        return self.run or self.slug
+
+
+PROMPT_DT = {"agent": "prompt-dt"}
 
 
 @dataclass(frozen=True)
@@ -43,22 +51,27 @@ EXPERIMENTS: dict[str, Experiment] = {
             "main",
             "main",
             "Table 1: average test return, expert warm-start data",
-            (Arm("CVAE-Planner", {"diffusion.generator": "cvae"}), Arm("MetaDiffuser"), Arm("Oracle", oracle=True)),
-            missing=("FOCAL", "CORRO", "Prompt-DT"),
+            (
+                Arm("Prompt-DT", PROMPT_DT, run="prompt-dt"),
+                Arm("CVAE-Planner", {"diffusion.generator": "cvae"}),
+                Arm("MetaDiffuser"),
+                Arm("Oracle", oracle=True),
+            ),
+            missing=("FOCAL", "CORRO"),
         ),
         Experiment(
             "warm-start",
             "warm-start",
             "Table 2: warm-start data quality at meta-test time",
-            tuple(Arm(f"MetaDiffuser {q}", warm_start=q) for q in ("expert", "medium", "random")),
-            missing=("Prompt-DT expert", "Prompt-DT medium", "Prompt-DT random"),
+            tuple(Arm(f"Prompt-DT {q}", PROMPT_DT, warm_start=q, run="prompt-dt") for q in ("expert", "medium", "random"))
+            + tuple(Arm(f"MetaDiffuser {q}", warm_start=q) for q in ("expert", "medium", "random")),
         ),
         Experiment(
             "representation",
             "representation",
             "Table 3: context representations",
-            (Arm("Ours"), Arm("Ours+GT", {"context.encoder": "gt"})),
-            missing=("CORRO", "Ours+CORRO"),
+            (Arm("Ours"), Arm("Ours+CORRO", {"context.encoder": "corro"}), Arm("Ours+GT", {"context.encoder": "gt"})),
+            missing=("CORRO",),
         ),
         Experiment(
             "generative",

@@ -1,7 +1,8 @@
 """Run an experiment's arms (reusing finished runs), then tabulate them beside the paper.
 
     <out>/base/                 the base run (the env's preset; seeds as given)
-    <out>/<arm>/                an arm that trains something of its own (reuses base data/context)
+    <out>/<arm>/                an arm that trains something of its own (reuses base data/context);
+                                arms that differ only in the rows they read share one (Arm.run)
     <out>/base/results-<arm>.json   an arm that only changes planner/eval settings
     <out>/<experiment>.md/.csv/.png  the table and a plot
 
@@ -55,7 +56,7 @@ def run_arm(exp: Experiment, arm: Arm, base: Config, out: Path, log=print, progr
         if not _have(path, cfg):
             pipeline.evaluate(cfg, base_run, tag=arm.slug, log=log, progress=progress)
         return path
-    run = pipeline.RunDir(out / arm.slug)
+    run = pipeline.RunDir(out / arm.run_name)
     if not _have(run.results()[0], cfg):
         if not _have(base_run.results()[0], base):
             pipeline.run_all(base, base_run.root, log=log, progress=progress)

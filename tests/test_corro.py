@@ -1,0 +1,75 @@
+"""The CORRO-style encoder: InfoNCE against a closed form, negatives never from the anchor's own
+task and sharing its (s, a), the encoder's interface, and that contrastive training separates
+tasks that differ only in reward."""
+
+import math
+
+import torch
+
+from metadiffuser.config import ContextConfig
+from metadiffuser.context.corro import CorroEncoder, RelabelModel, corro_losses, info_nce, other_tasks
+from metadiffuser.context.models import ContextModel
+from metadiffuser.context.pretrain import pretrain_context
+from metadiffuser.data.prepare import Ragged
+
+
+def test_info_nce_closed_form():
+    a = torch.tensor([[1.0, 0.0]])
+    pos = torch.tensor([[1.0, 0.0]])
+    neg = torch.tensor([[[0.0, 1.0], [-1.0, 0.0]]])
+    logits = torch.tensor([1.0, 0.0, -1.0]) / 0.5
+    want = -(logits[0] - torch.logsumexp(logits, 0))
+    assert math.isclose(float(info_nce(a, pos, neg, 0.5)), float(want), rel_tol=1e-6)
+
+
+def test_other_tasks_never_the_own_and_cover_the_rest():
+    tasks = torch.arange(5).repeat(200)
+    o = other_tasks(tasks, 5, 16, torch.Generator().manual_seed(0))
+    assert o.shape == (1000, 16) and not (o == tasks[:, None]).any()
+    assert set(o[tasks == 2].unique().tolist()) == {0, 1, 3, 4}
+
+
+def test_negatives_share_the_anchors_state_action():
+    torch.manual_seed(0)
+    enc, rel = CorroEncoder(7, 2, 8, 16), RelabelModel(2, 2, 3, 16)
+    captured = {}
+    orig = enc.embed
+
+    def spy(x):
+        if x.dim() == 3:
+            captured["neg"] = x
+        return orig(x)
+
+    enc.embed = spy
+    tr = torch.randn(4, 3, 7)
+    out = corro_losses(enc, rel, torch.tensor([0, 1, 2, 0]), tr, 3, 5, 0.1, torch.Generator().manual_seed(0))
+    neg = captured["neg"]
+    assert neg.shape == (4, 5, 7)
+    assert torch.equal(neg[..., :4], tr[:, :1, :4].expand(-1, 5, -1))  # same (s, a) as the anchor
+    assert out["nce"] > 0 and out["relabel"] > 0
+
+
+def test_encoder_interface_and_unit_norm():
+    model = ContextModel(2, 2, h=3, z_dim=8, enc_hidden=16, model_hidden=16, encoder="corro")
+    z = model.encode(torch.randn(5, 4, 3, 7))
+    assert z.shape == (5, 8) and torch.allclose(z.norm(dim=-1), torch.ones(5), atol=1e-5)
+
+
+def test_contrastive_training_separates_reward_tasks():
+    """Tasks with the same dynamics and reward r = s'_x + c_i: z must tell them apart."""
+    g = torch.Generator().manual_seed(0)
+    trans, wins = [], []
+    for c in (3.0, 1.0, -3.0, -1.0):
+        s, a = torch.randn(400, 2, generator=g), torch.rand(400, 2, generator=g) * 2 - 1
+        s2 = s + 0.3 * a
+        tr = torch.cat([s, a, s2[:, :1] + c, s2], -1)
+        trans.append(tr.numpy())
+        wins.append(tr[:398].unfold(0, 2, 1).permute(0, 2, 1).contiguous().numpy())
+    cfg = ContextConfig(encoder="corro", h=2, z_dim=8, enc_hidden=32, model_hidden=32, max_windows=4, batch_tasks=32, steps=150, lr=3e-3)
+    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, torch.Generator().manual_seed(1), torch.device("cpu"), progress=False)
+    with torch.no_grad():
+        z = torch.stack([model.encode(torch.from_numpy(w[None, i * 20 : i * 20 + 8])) for w in wins for i in range(2)]).squeeze(1)
+    sim = z @ z.T
+    same = torch.stack([sim[2 * t, 2 * t + 1] for t in range(4)]).mean()
+    other = torch.stack([sim[2 * t, 2 * u] for t in range(4) for u in range(4) if t != u]).mean()
+    assert same > 0.9 and other < 0.5
