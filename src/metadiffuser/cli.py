@@ -100,7 +100,7 @@ def stage_main(stage: str, argv: list[str]) -> int:
 
 
 def report_main(argv: list[str]) -> int:
-    from metadiffuser.evaluation.report import SUMMARY_COLUMNS, markdown_table, read_results, summarize
+    from metadiffuser.evaluation.report import markdown_table, read_results, summarize, summary_columns
 
     p = argparse.ArgumentParser(prog="metadiffuser report", description="Summarise results.json files of one or more runs")
     p.add_argument("runs", nargs="+", type=Path)
@@ -115,7 +115,7 @@ def report_main(argv: list[str]) -> int:
             records.append(rec)
     keys = tuple(args.by.split(","))
     rows = summarize(records, keys)
-    print(markdown_table(rows, list(keys) + [c for c in SUMMARY_COLUMNS if c not in keys]))
+    print(markdown_table(rows, list(keys) + [c for c in summary_columns(rows) if c not in keys]))
     return 0
 
 

@@ -186,6 +186,9 @@ PAPER_SETTINGS: dict[str, FamilySettings] = {
     "walker-param": FamilySettings(h=20, horizon=32, n_steps=100, beta=0.2, omega=1.8, lam=2.0),
 }
 PAPER_SETTINGS["point-robot-square"] = PAPER_SETTINGS["point-robot"]
+# Meta-World: the paper gives no settings; ours, by analogy with its 200-step MuJoCo families
+for _name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place"):
+    PAPER_SETTINGS[_name] = FamilySettings(h=10, horizon=16, n_steps=100, beta=0.2, omega=1.4, lam=1.0)
 
 
 def _apply_family(cfg: Config, fs: FamilySettings, n_steps: int | None = None) -> Config:
@@ -211,6 +214,17 @@ def _mujoco_cpu(cfg: Config, n_train_tasks: int) -> Config:
     )
 
 
+def _metaworld_cpu(cfg: Config) -> Config:
+    """Meta-World ML1 on 2 CPU cores: 500-step episodes of a 39-D robot, 50 train goals. Few
+    episodes per goal (4 per quality; the scripted expert with 0.1 action noise), 2 test
+    episodes per goal; collect ~5 min, train ~40, evaluate ~10 per warm-start quality."""
+    return _replace(
+        _mujoco_cpu(cfg, n_train_tasks=50),
+        data=_replace(cfg.data, episodes_per_task=4, warm_start_episodes=2, expert_noise=0.1),
+        eval=_replace(cfg.eval, episodes_per_task=2, context_windows=64),
+    )
+
+
 def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
     """The defaults of `preset` for `env`."""
     from metadiffuser.envs import get_family
@@ -219,22 +233,25 @@ def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
     mujoco = getattr(family, "learned_experts", False)
+    long = family.episode_length >= 200  # the MuJoCo and Meta-World families
     fs = PAPER_SETTINGS.get(env)
     cfg = Config(env=env, preset=preset)
     if preset == "quick":
         cfg = _replace(
             cfg,
-            data=_replace(cfg.data, episodes_per_task=4 if not mujoco else 2, warm_start_episodes=2 if not mujoco else 1),
+            data=_replace(cfg.data, episodes_per_task=4 if not long else (1 if len(family.train_tasks()) > 40 else 2), warm_start_episodes=2 if not long else 1),
             context=_replace(cfg.context, steps=60, batch_tasks=16, enc_hidden=32, model_hidden=32, max_windows=4),
             diffusion=_replace(cfg.diffusion, steps=60, batch_size=32, dim=8, n_steps=5, z_bank=4, ema_start=10, ema_every=5),
             planner=_replace(cfg.planner, n_candidates=2, t_stopgrad=1),
             eval=_replace(cfg.eval, episodes_per_task=1, context_windows=4),
             prompt_dt=_replace(cfg.prompt_dt, embed_dim=16, n_layer=1, steps=20, batch_size=8, warmup_steps=5),
         )
-        if mujoco and fs is not None:  # the family's h and H at tiny width, so shapes are exercised
+        if long and fs is not None:  # the family's h and H at tiny width, so shapes are exercised
             cfg = _replace(cfg, context=_replace(cfg.context, h=fs.h), diffusion=_replace(cfg.diffusion, horizon=fs.horizon, dim_mults=(1, 2, 4)))
     elif preset == "cpu":
-        if mujoco:
+        if env.startswith("metaworld-"):
+            cfg = _apply_family(_metaworld_cpu(cfg), fs, n_steps=20)
+        elif mujoco:
             cfg = _mujoco_cpu(cfg, len(family.train_tasks()))
             if fs is not None:
                 cfg = _apply_family(cfg, fs, n_steps=20)

@@ -38,7 +38,7 @@ from metadiffuser.data.storage import load_datasets, read_index, save_collection
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.diffusion.train import build_unet, train_diffusion
 from metadiffuser.envs import get_family
-from metadiffuser.evaluation.report import SUMMARY_COLUMNS, csv_table, make_record, markdown_table, summarize, write_results
+from metadiffuser.evaluation.report import csv_table, make_record, markdown_table, summarize, summary_columns, write_results
 from metadiffuser.evaluation.rollout import TimedPolicy, infer_contexts, oracle_policy, run_episodes
 from metadiffuser.planning.planner import Planner, ReplanningPolicy
 from metadiffuser.resume import clear_state
@@ -391,7 +391,9 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
     test = family.test_tasks()
     device = resolve_device(cfg.device)
     E = cfg.eval.episodes_per_task
-    oracle = run_episodes(family, test, oracle_policy(family, test, E), E, seed=0)
+    with_success = getattr(family, "reports_success", False)
+    oracle_success = np.zeros((len(test), E), dtype=bool)
+    oracle = run_episodes(family, test, oracle_policy(family, test, E), E, seed=0, success=oracle_success)
     method = method_name(cfg)
     records, timings = [], []
     warm = {q: load_datasets(run.data, family, test, q) for q in cfg.eval.warm_starts}
@@ -414,8 +416,10 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
             if planner is None:
                 planner = load_agent(cfg, run, seed, device)
             gen = seed_everything(10_000 + 1000 * seed + QUALITIES.index(q))
-            rets, ms = meta_test(cfg, family, planner, warm[q], seed, gen, desc=f"eval seed {seed} {q}" if progress else None)
-            rec = make_record(cfg.env, method, q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner))
+            succ = np.zeros((len(test), E), dtype=bool)
+            rets, ms = meta_test(cfg, family, planner, warm[q], seed, gen, desc=f"eval seed {seed} {q}" if progress else None, success=succ)
+            extra = {"success_rate": float(succ.mean()), "oracle_success_rate": float(oracle_success.mean())} if with_success else {}
+            rec = make_record(cfg.env, method, q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner), **extra)
             records.append(rec)
             timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms})
             done[(seed, q)] = {"record": rec, "timing": timings[-1]}
@@ -436,7 +440,9 @@ def test_contexts(cfg: Config, family, planner: Planner, warm: list, gen: torch.
     return infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
 
 
-def meta_test(cfg: Config, family, planner, warm: list, seed: int, gen: torch.Generator, desc: str | None = None) -> tuple[np.ndarray, float]:
+def meta_test(
+    cfg: Config, family, planner, warm: list, seed: int, gen: torch.Generator, desc: str | None = None, success: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
     """Returns [n_test, E] of `planner` (a Planner or a PromptDTAgent) on the test tasks, given
     the `warm` datasets (contexts, or prompts), and its milliseconds per env step (all episodes
     in one batch)."""
@@ -446,7 +452,7 @@ def meta_test(cfg: Config, family, planner, warm: list, seed: int, gen: torch.Ge
     else:
         z = test_contexts(cfg, family, planner, warm, gen)
         policy = TimedPolicy(ReplanningPolicy(planner, z.repeat_interleave(E, dim=0), gen))
-    rets = run_episodes(family, family.test_tasks(), policy, E, seed=1000 * seed, desc=desc)
+    rets = run_episodes(family, family.test_tasks(), policy, E, seed=1000 * seed, desc=desc, success=success)
     return rets, policy.ms_per_call
 
 
@@ -454,8 +460,8 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
     rpath, mpath, cpath = run.results(tag)
     write_results(rpath, records)
     rows = summarize(records)
-    table = markdown_table(rows, SUMMARY_COLUMNS)
-    atomic_write_text(cpath, csv_table(rows, SUMMARY_COLUMNS))
+    table = markdown_table(rows, summary_columns(rows))
+    atomic_write_text(cpath, csv_table(rows, summary_columns(rows)))
     timing = json.loads(run.timings(tag).read_text()) if run.timings(tag).exists() else []
     ms = float(np.mean([t["ms_per_step"] for t in timing])) if timing else float("nan")
     text = (

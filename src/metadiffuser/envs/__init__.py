@@ -21,10 +21,18 @@ def _mujoco(kind: str) -> TaskFamily:
     }[kind]()
 
 
+def _metaworld(name: str) -> TaskFamily:
+    """Meta-World needs its optional extra; importing it is deferred to the first use."""
+    from metadiffuser.envs.metaworld import MetaWorldFamily
+
+    return MetaWorldFamily(name)
+
+
 _REGISTRY: dict[str, Callable[[], TaskFamily]] = {
     "point-robot": lambda: PointRobotFamily("semicircle"),
     "point-robot-square": lambda: PointRobotFamily("square"),
     **{name: (lambda name=name: _mujoco(name)) for name in ("cheetah-vel", "cheetah-dir", "ant-dir", "hopper-param", "walker-param")},
+    **{name: (lambda name=name: _metaworld(name)) for name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place")},
 }
 
 

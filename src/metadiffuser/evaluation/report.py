@@ -66,19 +66,27 @@ def summarize(records: list[dict], label_keys: tuple[str, ...] = ("env", "method
         mean = float((n * m).sum() / n.sum())
         var = float((n * (s**2 + (m - mean) ** 2)).sum() / n.sum())
         oracle = float(np.mean([r["oracle_return"] for r in recs]))
-        rows.append(
-            {
-                **dict(zip(label_keys, key)),
-                "seeds": len(recs),
-                "episodes": int(n.sum()),
-                "mean_return": mean,
-                "std_return": var**0.5,
-                "seed_std": float(m.std()),
-                "oracle_return": oracle,
-                "fraction_of_oracle": fraction_of_oracle(mean, oracle),
-            }
-        )
+        row = {
+            **dict(zip(label_keys, key)),
+            "seeds": len(recs),
+            "episodes": int(n.sum()),
+            "mean_return": mean,
+            "std_return": var**0.5,
+            "seed_std": float(m.std()),
+            "oracle_return": oracle,
+            "fraction_of_oracle": fraction_of_oracle(mean, oracle),
+        }
+        if all("success_rate" in r for r in recs):  # Meta-World
+            row["success_rate"] = float((n * np.array([r["success_rate"] for r in recs])).sum() / n.sum())
+            row["oracle_success_rate"] = float(np.mean([r["oracle_success_rate"] for r in recs]))
+        rows.append(row)
     return rows
+
+
+def summary_columns(rows: list[dict]) -> list[str]:
+    """SUMMARY_COLUMNS, plus the success rates where every row has them."""
+    extra = ["success_rate", "oracle_success_rate"] if rows and all("success_rate" in r for r in rows) else []
+    return SUMMARY_COLUMNS + extra
 
 
 def markdown_table(rows: list[dict], columns: list[str]) -> str:

@@ -22,26 +22,35 @@ BatchPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def run_episodes(
-    family: TaskFamily, tasks: list[Task], policy: BatchPolicy, episodes_per_task: int, seed: int, desc: str | None = None
+    family: TaskFamily,
+    tasks: list[Task],
+    policy: BatchPolicy,
+    episodes_per_task: int,
+    seed: int,
+    desc: str | None = None,
+    success: np.ndarray | None = None,
 ) -> np.ndarray:
     """Returns [n_tasks, episodes_per_task]. Env j = (task j // E, episode j % E), reset with seed + j.
     A policy with an `observe(rewards, env_indices)` method is told each step's rewards (Prompt-DT
-    needs them for its return-to-go)."""
+    needs them for its return-to-go). `success` [n_tasks, E], if given, is filled with whether each
+    episode reached the env's `info["success"]` (Meta-World) at any step."""
     observe = getattr(policy, "observe", None)
     E = episodes_per_task
     envs = [family.make_env(tasks[j // E]) for j in range(len(tasks) * E)]
     obs = np.stack([env.reset(seed=seed + j)[0] for j, env in enumerate(envs)]).astype(np.float32)
     returns = np.zeros(len(envs))
+    reached = np.zeros(len(envs), dtype=bool)
     active = np.arange(len(envs))
     bar = tqdm(total=family.episode_length, desc=desc, disable=desc is None, leave=False, mininterval=1.0)
     while len(active):
         actions = policy(obs[active], active)
         still, rewards = [], np.zeros(len(active))
         for k, (a, j) in enumerate(zip(actions, active)):
-            o, r, term, trunc, _ = envs[j].step(a)
+            o, r, term, trunc, info = envs[j].step(a)
             obs[j] = o
             returns[j] += r
             rewards[k] = r
+            reached[j] |= bool(info.get("success", False))
             if not (term or trunc):
                 still.append(j)
         if observe is not None:
@@ -51,6 +60,8 @@ def run_episodes(
     bar.close()
     for env in envs:
         env.close()
+    if success is not None:
+        success[...] = reached.reshape(len(tasks), E)
     return returns.reshape(len(tasks), E)
 
 

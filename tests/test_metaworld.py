@@ -1,0 +1,54 @@
+"""Meta-World ML1 families: tasks from ML1's fixed goals (deterministic, train and test disjoint),
+the goal hidden in every stored observation, and the scripted expert succeeding on the test goals."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("metaworld")
+
+from metadiffuser.config import make_config  # noqa: E402
+from metadiffuser.data.collect import collect_task  # noqa: E402
+from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
+from metadiffuser.envs import get_family  # noqa: E402
+from metadiffuser.envs.metaworld import GOAL_SLOT, _benchmark  # noqa: E402
+from metadiffuser.evaluation.rollout import oracle_policy, run_episodes  # noqa: E402
+
+NAMES = ["metaworld-reach", "metaworld-push", "metaworld-pick-place"]
+
+
+def test_tasks_are_mls_goals_deterministic_and_disjoint():
+    f = get_family("metaworld-reach")
+    train, test = f.train_tasks(), f.test_tasks()
+    assert (len(train), len(test), f.obs_dim, f.act_dim, f.episode_length) == (50, 10, 39, 4, 500)
+    assert {t.index for t in train}.isdisjoint({t.index for t in test})
+    goals_train = np.stack([t.params[-3:] for t in train])
+    goals_test = np.stack([t.params[-3:] for t in test])
+    assert np.min(np.linalg.norm(goals_train[:, None] - goals_test[None], axis=-1)) > 1e-3
+    assert len(np.unique(goals_train.round(6), axis=0)) == 50
+    _benchmark.cache_clear()  # a fresh ML1 with the same seed gives the same tasks
+    again = get_family("metaworld-reach")
+    assert again.train_tasks() == train and again.test_tasks() == test
+    cfg = make_config("metaworld-reach", "cpu")
+    assert cfg.context.h == 10 and cfg.diffusion.horizon == 16 and cfg.data.episodes_per_task == 4
+
+
+def test_stored_observations_hide_the_goal_and_rewards_are_metaworlds():
+    f = get_family("metaworld-push")
+    task = f.test_tasks()[0]
+    ds = collect_task(f, task, "expert", ExpertPolicy(f.expert_action), 1, seed=0)
+    ep = ds.episodes[0]
+    assert len(ep) == 500 and ep.truncations[-1] and not ep.terminations.any()
+    assert np.all(ep.observations[:, GOAL_SLOT] == 0)
+    assert np.all((ep.rewards >= 0) & (ep.rewards <= 10))
+    rnd = collect_task(f, task, "random", RandomPolicy(f.act_dim), 1, seed=0).episodes[0]
+    assert ep.episode_return > 2 * rnd.episode_return  # the expert saw the true goal
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_scripted_expert_succeeds_on_the_test_goals(name):
+    f = get_family(name)
+    test = f.test_tasks()
+    success = np.zeros((len(test), 1), dtype=bool)
+    returns = run_episodes(f, test, oracle_policy(f, test, 1), 1, seed=0, success=success)
+    assert success.mean() >= 0.9, f"{name}: expert success {success.mean():.2f}"
+    assert returns.mean() > 3000
