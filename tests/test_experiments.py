@@ -23,6 +23,16 @@ def test_overrides_and_definitions():
         get_experiment("everything")
     for exp in EXPERIMENTS.values():
         assert exp.table in PAPER and len({a.slug for a in exp.arms}) == len(exp.arms)
+        columns = {a.column for a in exp.arms}
+        for claim in exp.claims:
+            assert set(claim.a) | set(claim.b) <= columns, (exp.name, claim)
+    from metadiffuser.experiments.definitions import Claim
+
+    assert Claim("above", ("A",), ("B",)).check({"A": -4.0, "B": -5.0}) == (True, "-4.000 vs -5.000")
+    assert not Claim("above", ("A",), ("B",)).check({"A": -6.0, "B": -5.0})[0]
+    drop = Claim("drops-more", ("P e", "P r"), ("M e", "M r"))
+    assert drop.check({"P e": -4.7, "P r": -21.4, "M e": -4.1, "M r": -4.3})[0]
+    assert not drop.check({"P e": -4.7, "P r": -4.8, "M e": -4.1, "M r": -4.3})[0]
     assert paper_fraction("main", "cheetah-vel", "MetaDiffuser") == pytest.approx(32.4 / 45.9)
 
 
@@ -79,6 +89,8 @@ def test_prompt_dt_run_serves_main_and_warm_start(tmp_path, capsys):
     recs = json.loads((out / "prompt-dt" / "results.json").read_text())
     assert {r["method"] for r in recs} == {"prompt-dt"} and {r["warm_start"] for r in recs} == {"expert", "medium", "random"}
     assert "| Prompt-DT |" in (out / "main.md").read_text()
+    assert "MetaDiffuser >= Prompt-DT: " in (out / "main.md").read_text()
+    assert "Prompt-DT expert -> Prompt-DT random loses more than" in table
 
 
 @pytest.mark.parametrize("name", ["context-drop", "diffusion-steps", "guidance-weight", "history", "train-data"])

@@ -32,12 +32,40 @@ PROMPT_DT = {"agent": "prompt-dt"}
 
 
 @dataclass(frozen=True)
+class Claim:
+    """An ordering the paper reports, checked on our table: `above` - column a scores at least
+    column b; `drops-more` - a[0] -> a[1] loses more return than b[0] -> b[1]."""
+
+    kind: str
+    a: tuple[str, ...]
+    b: tuple[str, ...]
+
+    def text(self) -> str:
+        if self.kind == "above":
+            return f"{self.a[0]} >= {self.b[0]}"
+        return f"{self.a[0]} -> {self.a[1]} loses more than {self.b[0]} -> {self.b[1]}"
+
+    def check(self, means: dict[str, float]) -> tuple[bool, str]:
+        """(holds, the numbers) on our column means."""
+        if self.kind == "above":
+            x, y = means[self.a[0]], means[self.b[0]]
+            return x >= y, f"{x:.3f} vs {y:.3f}"
+        da, db = means[self.a[0]] - means[self.a[1]], means[self.b[0]] - means[self.b[1]]
+        return da > db, f"drop {da:.3f} vs {db:.3f}"
+
+
+def above(a: str, *others: str) -> tuple[Claim, ...]:
+    return tuple(Claim("above", (a,), (b,)) for b in others)
+
+
+@dataclass(frozen=True)
 class Experiment:
     name: str
     table: str  # key of metadiffuser.experiments.paper_tables.PAPER
     title: str
     arms: tuple[Arm, ...]
     missing: tuple[str, ...] = ()  # paper columns this library does not implement yet
+    claims: tuple[Claim, ...] = ()  # the paper's orderings, reported as holding or not
 
 
 def _sweep(key: str, label: str, values) -> tuple[Arm, ...]:
@@ -58,6 +86,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                 Arm("Oracle", oracle=True),
             ),
             missing=("FOCAL", "CORRO"),
+            claims=above("MetaDiffuser", "Prompt-DT", "CVAE-Planner"),
         ),
         Experiment(
             "warm-start",
@@ -65,6 +94,10 @@ EXPERIMENTS: dict[str, Experiment] = {
             "Table 2: warm-start data quality at meta-test time",
             tuple(Arm(f"Prompt-DT {q}", PROMPT_DT, warm_start=q, run="prompt-dt") for q in ("expert", "medium", "random"))
             + tuple(Arm(f"MetaDiffuser {q}", warm_start=q) for q in ("expert", "medium", "random")),
+            claims=(
+                *(Claim("above", (f"MetaDiffuser {q}",), (f"Prompt-DT {q}",)) for q in ("expert", "medium", "random")),
+                Claim("drops-more", ("Prompt-DT expert", "Prompt-DT random"), ("MetaDiffuser expert", "MetaDiffuser random")),
+            ),
         ),
         Experiment(
             "representation",
@@ -72,12 +105,14 @@ EXPERIMENTS: dict[str, Experiment] = {
             "Table 3: context representations",
             (Arm("Ours"), Arm("Ours+CORRO", {"context.encoder": "corro"}), Arm("Ours+GT", {"context.encoder": "gt"})),
             missing=("CORRO",),
+            claims=above("Ours+GT", "Ours") + above("Ours", "Ours+CORRO"),
         ),
         Experiment(
             "generative",
             "generative",
             "Table 4: generative models",
             (Arm("CVAE-Planner", {"diffusion.generator": "cvae"}), Arm("UDiffuser", {"diffusion.beta": 1.0}), Arm("MetaDiffuser")),
+            claims=above("MetaDiffuser", "CVAE-Planner", "UDiffuser"),
         ),
         Experiment("dual-guide", "dual-guide", "Table 5: the dual guide's lambda", _sweep("planner.lam", "lambda", (0.0, 0.5, 1.0, 2.0))),
         Experiment("context-drop", "context-drop", "Table 7: context dropout beta", _sweep("diffusion.beta", "beta", (0.0, 0.1, 0.2, 0.3))),

@@ -102,7 +102,7 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict]) -> 
     table = markdown_table(rows, COLUMNS)
     missing = f"\nNot implemented yet (paper columns): {', '.join(exp.missing)}.\n" if exp.missing else ""
     text = (
-        f"# {exp.title} ({base.env})\n\n{table}\n{missing}\n"
+        f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n"
         f"Preset `{base.preset}`, seeds {list(base.seeds)}; mean over seeds of the per-seed mean return on the test "
         f"tasks, seed_std = std of the seed means. fraction_of_oracle: ours against our Oracle; paper_fraction: the "
         f"paper's number against its Oracle. Base config: `base/config.json`.\n"
@@ -111,6 +111,18 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict]) -> 
     atomic_write_text(out / f"{exp.name}.csv", csv_table(rows, COLUMNS))
     _plot(exp, base, rows, out / f"{exp.name}.png")
     return out / f"{exp.name}.md"
+
+
+def claims_text(exp: Experiment, rows: list[dict]) -> str:
+    """The paper's orderings, each marked as holding or not on these numbers."""
+    if not exp.claims:
+        return ""
+    means = {r["column"]: r["mean_return"] for r in rows}
+    lines = []
+    for c in exp.claims:
+        holds, numbers = c.check(means)
+        lines.append(f"- {c.text()}: {'holds' if holds else 'does NOT hold'} ({numbers})")
+    return "\nThe paper's orderings on our numbers:\n\n" + "\n".join(lines) + "\n"
 
 
 def _plot(exp: Experiment, base: Config, rows: list[dict], path: Path) -> None:
