@@ -52,3 +52,18 @@ def test_scripted_expert_succeeds_on_the_test_goals(name):
     returns = run_episodes(f, test, oracle_policy(f, test, 1), 1, seed=0, success=success)
     assert success.mean() >= 0.9, f"{name}: expert success {success.mean():.2f}"
     assert returns.mean() > 3000
+
+
+def test_success_rates_are_summarised_beside_returns():
+    from metadiffuser.evaluation.report import make_record, summarize, summary_columns
+
+    oracle = np.full((2, 1), 10.0)
+    recs = [
+        make_record("metaworld-reach", "metadiffuser", "expert", s, np.full((2, 1), 8.0), oracle, success_rate=sr, oracle_success_rate=1.0)
+        for s, sr in ((0, 0.5), (1, 1.0))
+    ]
+    (row,) = summarize(recs)
+    assert row["success_rate"] == 0.75 and row["oracle_success_rate"] == 1.0
+    assert summary_columns([row])[-2:] == ["success_rate", "oracle_success_rate"]
+    without = [{k: v for k, v in r.items() if "success" not in k} for r in recs]  # families with no success signal
+    assert "success_rate" not in summary_columns(summarize(without))

@@ -140,6 +140,16 @@ PAPER: dict[str, dict[str, dict]] = {
 }
 
 
+# Appendix Table "MetaWorld" (table:robustness on metaworld): random / expert warm-start only, no
+# Oracle (the paper ran Meta-World v2; this library runs v3, the version Meta-World 3.1.1 ships)
+for _env, (_pr, _pe, _mr, _me) in {
+    "metaworld-reach": (3686.4, 4358.5, 4671.3, 4708.7),
+    "metaworld-push": (3638.1, 4010.2, 4226.3, 4352.4),
+    "metaworld-pick-place": (3524.1, 3994.6, 4161.3, 4205.8),
+}.items():
+    PAPER["warm-start"][_env] = {"Prompt-DT random": _pr, "Prompt-DT expert": _pe, "MetaDiffuser random": _mr, "MetaDiffuser expert": _me}
+
+
 def paper_value(table: str, env: str, column: str) -> float | None:
     return PAPER.get(table, {}).get(env, {}).get(column)
 

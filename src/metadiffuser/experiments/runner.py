@@ -92,6 +92,9 @@ def run_experiment(exp: Experiment, base: Config, out: Path, log=print, progress
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for arm in exp.arms:
+        if not arm.oracle and arm.warm_start not in base.eval.warm_starts:
+            log(f"[experiment] {exp.name}: {arm.column} skipped (warm-start {arm.warm_start!r} not in --eval.warm_starts)")
+            continue
         log(f"[experiment] {exp.name}: {arm.column}")
         rows.append(summarize_arm(exp, arm, run_arm(exp, arm, base, out, log, progress), base.env))
     write_tables(exp, base, out, rows)
@@ -120,6 +123,8 @@ def claims_text(exp: Experiment, rows: list[dict]) -> str:
     means = {r["column"]: r["mean_return"] for r in rows}
     lines = []
     for c in exp.claims:
+        if not set(c.a) | set(c.b) <= set(means):
+            continue  # a column of this claim was not run
         holds, numbers = c.check(means)
         lines.append(f"- {c.text()}: {'holds' if holds else 'does NOT hold'} ({numbers})")
     return "\nThe paper's orderings on our numbers:\n\n" + "\n".join(lines) + "\n"
