@@ -86,3 +86,35 @@ def test_state_of_another_config_is_refused(tmp_path):
     windows, trans = _ragged(rng, 4, (c.h, 2 * OBS + ACT + 1)), _ragged(rng, 4, (2 * OBS + ACT + 1,))
     with pytest.raises(CheckpointError, match="cannot resume"):
         pretrain_context(c, windows, trans, OBS, ACT, torch.Generator(), torch.device("cpu"), None, False, tmp_path / "ctx.state.safetensors", "hash-b", 50)
+
+
+def test_a_stage_runs_in_one_process_at_a_time(tmp_path):
+    import multiprocessing as mp
+
+    import pytest
+
+    from metadiffuser.resume import StageBusy, StageLock
+
+    path = tmp_path / "seed_0" / "train.lock"
+    with StageLock(path, "train of run"):
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        p = ctx.Process(target=_try_lock, args=(str(path), q))
+        p.start()
+        p.join(60)
+        assert "already running in another process" in q.get(timeout=5)
+    with StageLock(path, "train of run"):  # released on exit: the same or another process may take it
+        pass
+    with pytest.raises(StageBusy):
+        with StageLock(path, "x"), StageLock(path, "train of run"):  # a second handle in one process also waits its turn
+            pass
+
+
+def _try_lock(path, q):
+    from metadiffuser.resume import StageBusy, StageLock
+
+    try:
+        with StageLock(path, "train of run"):
+            q.put("got it")
+    except StageBusy as e:
+        q.put(str(e))

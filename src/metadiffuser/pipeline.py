@@ -14,6 +14,7 @@ A stage whose output exists and was made with the same config is skipped, so an 
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import asdict
@@ -41,7 +42,7 @@ from metadiffuser.envs import get_family
 from metadiffuser.evaluation.report import csv_table, make_record, markdown_table, summarize, summary_columns, write_results
 from metadiffuser.evaluation.rollout import TimedPolicy, infer_contexts, oracle_policy, run_episodes
 from metadiffuser.planning.planner import Planner, ReplanningPolicy
-from metadiffuser.resume import clear_state
+from metadiffuser.resume import StageLock, clear_state
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads, tb_writer
 
 CONTEXT_SECTIONS = ("data", "context")
@@ -87,6 +88,27 @@ class RunDir:
     def results(self, tag: str = "") -> tuple[Path, Path, Path]:
         suffix = f"-{tag}" if tag else ""
         return self.root / f"results{suffix}.json", self.root / f"report{suffix}.md", self.root / f"results{suffix}.csv"
+
+
+def _locked(kind: str):
+    """Run a stage under a StageLock: one process per (run, stage, seed or tag) at a time."""
+
+    def deco(fn):
+        @functools.wraps(fn)
+        def wrapper(cfg, run, *args, **kwargs):
+            if kind == "collect":
+                path = run.root / "collect.lock"
+            elif kind == "evaluate":
+                tag = kwargs.get("tag", args[0] if args else "")
+                path = run.root / f"evaluate{'-' + tag if tag else ''}.lock"
+            else:
+                path = run.seed_dir(kwargs.get("seed", args[0] if args else None)) / f"{kind}.lock"
+            with StageLock(path, f"{kind} of {run.root}"):
+                return fn(cfg, run, *args, **kwargs)
+
+        return wrapper
+
+    return deco
 
 
 def config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
@@ -166,6 +188,7 @@ def method_name(cfg: Config) -> str:
 
 
 # --------------------------------------------------------------------------- collect
+@_locked("collect")
 def collect(cfg: Config, run: RunDir, force: bool = False, log=print, progress: bool = True) -> None:
     family = family_of(cfg)
     settings = {"family": family.describe(), "data": cfg.section("data")}
@@ -203,6 +226,7 @@ def _context_data(cfg: Config, family, by_q: dict, norms: TrajectoryNormalizers)
     return context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
 
 
+@_locked("pretrain")
 def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     ckpt = run.context_ckpt(seed)
     h = cfg.section_hash(*CONTEXT_SECTIONS)
@@ -249,6 +273,7 @@ def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device) -> t
 
 
 # --------------------------------------------------------------------------- train
+@_locked("train")
 def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     ckpt = run.diffusion_ckpt(seed)
     h = cfg.section_hash(*DIFFUSION_SECTIONS)
@@ -316,6 +341,7 @@ def load_planner(cfg: Config, run: RunDir, seed: int, device: torch.device) -> P
 
 
 # --------------------------------------------------------------------------- Prompt-DT (baseline)
+@_locked("prompt_dt")
 def train_prompt_dt_stage(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     """The Prompt-DT baseline on the training tasks' expert trajectories (its `train` stage)."""
     ckpt = run.prompt_dt_ckpt(seed)
@@ -386,6 +412,7 @@ def trained_sections(cfg: Config) -> tuple[str, ...]:
 
 
 # --------------------------------------------------------------------------- evaluate
+@_locked("evaluate")
 def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:
     family = family_of(cfg)
     test = family.test_tasks()

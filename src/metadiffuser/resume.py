@@ -141,3 +141,44 @@ def run_steps(total: int, state: TrainingState, save_every: int, step_fn, bar=No
                 raise KeyboardInterrupt(f"stopped after step {done}; state saved to {state.path}")
             if save_every > 0 and done % save_every == 0 and done < total:
                 state.save(done)
+
+
+class StageBusy(RuntimeError):
+    """Another process is running the same stage in the same run directory."""
+
+
+class StageLock:
+    """An exclusive, non-blocking lock on one stage of a run directory (`<stage>.lock` beside its
+    outputs), so two processes started on the same run (e.g. two experiments sharing a base)
+    cannot interleave training states or results; the OS drops it if the process dies."""
+
+    def __init__(self, path: Path, what: str):
+        self.path, self.what, self._fh = Path(path), what, None
+
+    def __enter__(self) -> StageLock:
+        import os
+
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no locking
+            return self
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(self.path, "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "?"
+            fh.close()
+            raise StageBusy(f"{self.what} is already running in another process (pid {holder}, lock {self.path}); wait for it or stop it") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        self._fh = fh
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
