@@ -217,11 +217,15 @@ def _mujoco_cpu(cfg: Config, n_train_tasks: int) -> Config:
 def _metaworld_cpu(cfg: Config) -> Config:
     """Meta-World ML1 on 2 CPU cores: 500-step episodes of a 39-D robot, 50 train goals. Few
     episodes per goal (4 per quality; the scripted expert with 0.1 action noise), 2 test
-    episodes per goal; collect ~5 min, train ~40, evaluate ~10 per warm-start quality."""
+    episodes per goal, half the MuJoCo preset's training steps (the 39-D robot's plans cost
+    ~1.6x a Cheetah's per step); collect ~7 CPU-minutes, train ~30, evaluate ~5 per quality."""
+    mj = _mujoco_cpu(cfg, n_train_tasks=50)
     return _replace(
-        _mujoco_cpu(cfg, n_train_tasks=50),
-        data=_replace(cfg.data, episodes_per_task=4, warm_start_episodes=2, expert_noise=0.1),
-        eval=_replace(cfg.eval, episodes_per_task=2, context_windows=64),
+        mj,
+        data=_replace(mj.data, episodes_per_task=4, warm_start_episodes=2, expert_noise=0.1),
+        context=_replace(mj.context, steps=4000),
+        diffusion=_replace(mj.diffusion, steps=15_000),
+        eval=_replace(mj.eval, episodes_per_task=2, context_windows=64),
     )
 
 

@@ -137,6 +137,21 @@ def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[st
         raise CheckpointError(f"{path} was trained with another config; it differs in {'; '.join(diff)}") from None
 
 
+def _stage_meta(kind: str, cfg: Config, seed: int, family, sections: tuple[str, ...], t0: float, **extra) -> dict:
+    """The JSON metadata every stage checkpoint carries: what made it, and with which config."""
+    return {
+        "kind": kind,
+        "config_hash": cfg.section_hash(*sections),
+        "env": cfg.env,
+        "seed": seed,
+        "obs_dim": family.obs_dim,
+        "act_dim": family.act_dim,
+        **extra,
+        "sections": {n: cfg.section(n) for n in sections},
+        "train_seconds": time.time() - t0,
+    }
+
+
 def _done(ckpt: Path, kind: str, cfg: Config, sections: tuple[str, ...], force: bool) -> bool:
     """True if `ckpt` exists and was made with this config; a checkpoint of another config is
     never silently overwritten (the run directory's config guard normally stops that earlier)."""
@@ -248,17 +263,7 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
         cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every, fixed_z
     )
     writer.close()
-    meta = {
-        "kind": "context",
-        "config_hash": h,
-        "env": cfg.env,
-        "seed": seed,
-        "obs_dim": family.obs_dim,
-        "act_dim": family.act_dim,
-        "context": asdict(cfg.context),
-        "sections": {n: cfg.section(n) for n in CONTEXT_SECTIONS},
-        "train_seconds": time.time() - t0,
-    }
+    meta = _stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, t0, context=asdict(cfg.context))
     save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
     clear_state(state)
     log(f"[pretrain] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
@@ -306,18 +311,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     args = (cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every)
     model = train_cvae(*args) if cfg.diffusion.generator == "cvae" else train_diffusion(*args)[0]
     writer.close()
-    meta = {
-        "kind": "diffusion",
-        "config_hash": h,
-        "env": cfg.env,
-        "seed": seed,
-        "obs_dim": family.obs_dim,
-        "act_dim": family.act_dim,
-        "z_dim": cfg.context.z_dim,
-        "diffusion": asdict(cfg.diffusion),
-        "sections": {n: cfg.section(n) for n in DIFFUSION_SECTIONS},
-        "train_seconds": time.time() - t0,
-    }
+    meta = _stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion))
     save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
     clear_state(state)
     log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
@@ -365,19 +359,8 @@ def train_prompt_dt_stage(cfg: Config, run: RunDir, seed: int, force: bool = Fal
     t0 = time.time()
     model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, gen, device, writer, progress, state, h, cfg.save_every)
     writer.close()
-    meta = {
-        "kind": "prompt-dt",
-        "config_hash": h,
-        "env": cfg.env,
-        "seed": seed,
-        "obs_dim": family.obs_dim,
-        "act_dim": family.act_dim,
-        "max_ep_len": family.episode_length,
-        "return_scale": scale,
-        "target_return": float(returns.max()),  # a fixed target, as the original's per-env constant
-        "sections": {n: cfg.section(n) for n in PROMPT_DT_SECTIONS},
-        "train_seconds": time.time() - t0,
-    }
+    # a fixed target return, as the original's per-env constant
+    meta = _stage_meta("prompt-dt", cfg, seed, family, PROMPT_DT_SECTIONS, t0, max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
     save_checkpoint(ckpt, {**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
     clear_state(state)
     log(f"[train] prompt-dt seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
