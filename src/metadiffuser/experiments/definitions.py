@@ -105,7 +105,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "Table 3: context representations",
             (Arm("Ours"), Arm("Ours+CORRO", {"context.encoder": "corro"}), Arm("Ours+GT", {"context.encoder": "gt"})),
             missing=("CORRO",),
-            claims=above("Ours+GT", "Ours") + above("Ours", "Ours+CORRO"),
+            claims=above("Ours+GT", "Ours", "Ours+CORRO") + above("Ours+CORRO", "Ours"),
         ),
         Experiment(
             "generative",
