@@ -110,6 +110,18 @@ def test_a_stage_runs_in_one_process_at_a_time(tmp_path):
             pass
 
 
+def test_cli_reports_a_busy_stage_in_one_line(tmp_path, capsys):
+    from metadiffuser.cli import main
+    from metadiffuser.resume import StageLock
+
+    out = tmp_path / "run"
+    assert main(["collect", "--preset", "quick", "--out", str(out), "--quiet"]) == 0
+    with StageLock(out / "seed_0" / "pretrain.lock", "held"):
+        assert main(["pretrain", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "error: pretrain of" in err and "already running in another process" in err and "Traceback" not in err
+
+
 def _try_lock(path, q):
     from metadiffuser.resume import StageBusy, StageLock
 

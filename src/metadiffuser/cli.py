@@ -26,6 +26,7 @@ import tyro
 
 from metadiffuser import pipeline
 from metadiffuser.config import PRESETS, Config, make_config
+from metadiffuser.resume import StageBusy
 
 STAGES = ("run", "collect", "pretrain", "train", "evaluate")
 
@@ -231,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             return experiment_main(rest)
         if cmd == "visualize":
             return visualize_main(rest)
-    except (ValueError, FileNotFoundError) as e:  # DatasetError, CheckpointError are ValueErrors
+    except (ValueError, FileNotFoundError, StageBusy) as e:  # DatasetError, CheckpointError are ValueErrors
         print(f"metadiffuser {cmd}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
