@@ -72,6 +72,10 @@ def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
     per_seed = [r["oracle_return"] if arm.oracle else r["mean_return"] for r in recs]
     mean = float(np.mean(per_seed))
     pv, pf = paper_value(exp.table, env, arm.column), paper_fraction(exp.table, env, arm.column)
+    extra = {}
+    if all("success_rate" in r for r in recs):  # Meta-World
+        extra["success_rate"] = float(np.mean([r["oracle_success_rate" if arm.oracle else "success_rate"] for r in recs]))
+        extra["oracle_success_rate"] = float(np.mean([r["oracle_success_rate"] for r in recs]))
     return {
         "column": arm.column,
         "seeds": len(recs),
@@ -81,6 +85,7 @@ def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
         "fraction_of_oracle": fraction_of_oracle(mean, oracle),
         "paper_return": float("nan") if pv is None else pv,
         "paper_fraction": float("nan") if pf is None else pf,
+        **extra,
     }
 
 
@@ -102,7 +107,8 @@ def run_experiment(exp: Experiment, base: Config, out: Path, log=print, progress
 
 
 def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict]) -> Path:
-    table = markdown_table(rows, COLUMNS)
+    columns = COLUMNS + (["success_rate", "oracle_success_rate"] if rows and all("success_rate" in r for r in rows) else [])
+    table = markdown_table(rows, columns)
     missing = f"\nNot implemented yet (paper columns): {', '.join(exp.missing)}.\n" if exp.missing else ""
     text = (
         f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n"
@@ -111,7 +117,7 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict]) -> 
         f"paper's number against its Oracle. Base config: `base/config.json`.\n"
     )
     atomic_write_text(out / f"{exp.name}.md", text)
-    atomic_write_text(out / f"{exp.name}.csv", csv_table(rows, COLUMNS))
+    atomic_write_text(out / f"{exp.name}.csv", csv_table(rows, columns))
     _plot(exp, base, rows, out / f"{exp.name}.png")
     return out / f"{exp.name}.md"
 
@@ -127,7 +133,7 @@ def claims_text(exp: Experiment, rows: list[dict]) -> str:
             continue  # a column of this claim was not run
         holds, numbers = c.check(means)
         lines.append(f"- {c.text()}: {'holds' if holds else 'does NOT hold'} ({numbers})")
-    return "\nThe paper's orderings on our numbers:\n\n" + "\n".join(lines) + "\n"
+    return "\nThe paper's orderings on our numbers:\n\n" + "\n".join(lines) + "\n" if lines else ""
 
 
 def _plot(exp: Experiment, base: Config, rows: list[dict], path: Path) -> None:
