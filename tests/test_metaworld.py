@@ -67,3 +67,15 @@ def test_success_rates_are_summarised_beside_returns():
     assert summary_columns([row])[-2:] == ["success_rate", "oracle_success_rate"]
     without = [{k: v for k, v in r.items() if "success" not in k} for r in recs]  # families with no success signal
     assert "success_rate" not in summary_columns(summarize(without))
+
+
+def test_experiment_tables_show_success_rates(tmp_path):
+    from metadiffuser.experiments.definitions import get_experiment
+    from metadiffuser.experiments.runner import write_tables
+
+    row = {"column": "MetaDiffuser expert", "seeds": 1, "mean_return": 4000.0, "seed_std": 0.0, "oracle_return": 4800.0,
+           "fraction_of_oracle": 0.83, "paper_return": 4708.7, "paper_fraction": float("nan"), "success_rate": 0.9, "oracle_success_rate": 1.0}
+    write_tables(get_experiment("warm-start"), make_config("point-robot", "quick"), tmp_path, [row])
+    text = (tmp_path / "warm-start.md").read_text()
+    assert "| success_rate | oracle_success_rate |" in text and "| 0.900 | 1.000 |" in text
+    assert "orderings" not in text  # no claim of Table 2 has both its columns here
