@@ -108,3 +108,25 @@ def test_mixture_policy_mixes_at_the_given_rate():
     assert abs((~is_expert).mean() - 0.25) < 0.03
     with pytest.raises(ValueError, match="probability"):
         MixturePolicy(pol, pol, 1.5)
+
+
+def test_parallel_collection_gives_the_same_datasets(tmp_path):
+    import dataclasses
+
+    from metadiffuser import pipeline
+    from metadiffuser.config import make_config
+    from metadiffuser.data.storage import load_datasets
+
+    cfg = make_config("point-robot", "quick")
+    runs = {}
+    for w in (1, 2):
+        run = pipeline.RunDir(tmp_path / f"w{w}")
+        pipeline.collect(dataclasses.replace(cfg, workers=w), run, progress=False, log=lambda *a: None)
+        runs[w] = run
+    family = pipeline.family_of(cfg)
+    for q in ("expert", "random"):
+        a = load_datasets(runs[1].data, family, family.train_tasks(), q)
+        b = load_datasets(runs[2].data, family, family.train_tasks(), q)
+        for da, db in zip(a, b):
+            for ea, eb in zip(da.episodes, db.episodes):
+                assert np.array_equal(ea.observations, eb.observations) and np.array_equal(ea.actions, eb.actions)

@@ -135,6 +135,7 @@ class Config:
     seeds: tuple[int, ...] = (0,)
     device: str = "cpu"  # "cpu", "cuda", "cuda:1", ... or "auto"
     threads: int = 0  # torch CPU threads (0: torch's default)
+    workers: int = 1  # processes that collect datasets side by side (the data do not depend on it)
     save_every: int = 1000  # training steps between resumable checkpoints of a stage in progress
     data: DataConfig = field(default_factory=DataConfig)
     context: ContextConfig = field(default_factory=ContextConfig)

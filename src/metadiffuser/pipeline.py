@@ -46,7 +46,7 @@ from metadiffuser.resume import StageLock, clear_state
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads, tb_writer
 
 CONTEXT_SECTIONS = ("data", "context")
-RUNTIME_KEYS = ("seeds", "threads", "device", "save_every")  # may change between invocations of one run
+RUNTIME_KEYS = ("seeds", "threads", "workers", "device", "save_every")  # may change between invocations of one run
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
 PROMPT_DT_SECTIONS = ("data", "prompt_dt")
 
@@ -212,17 +212,33 @@ def collect(cfg: Config, run: RunDir, force: bool = False, log=print, progress: 
         log(f"[collect] datasets in {run.data} match the config; skipping")
         return
     train, test = family.train_tasks(), family.test_tasks()
-    policies, calib = make_behaviour_policies(family, train, cfg.data, seed=cfg.data.seed)
-    datasets = []
     t0 = time.time()
+    policies, calib = make_behaviour_policies(family, train, cfg.data, seed=cfg.data.seed)
     jobs = [(t, q, cfg.data.episodes_per_task) for t in train for q in QUALITIES] + [
         (t, q, cfg.data.warm_start_episodes) for t in test for q in QUALITIES
     ]
-    for task, q, n in tqdm(jobs, desc="collect", mininterval=1.0, disable=not progress):
-        datasets.append(collect_task(family, task, q, policies[q], n, seed=cfg.data.seed + 100 * task.index + QUALITIES.index(q)))
+    args = [(family, task, q, policies[q], n, cfg.data.seed + 100 * task.index + QUALITIES.index(q)) for task, q, n in jobs]
+    datasets = _map_jobs(_collect_job, args, cfg.workers, desc="collect", progress=progress)
     save_collection(run.data, family, datasets, settings, extra={"calibration": calib})
     by_q = {q: np.mean([d.mean_return for d in datasets if d.quality == q]) for q in QUALITIES}
     log(f"[collect] {len(datasets)} datasets in {time.time() - t0:.1f}s; mean return " + ", ".join(f"{q} {v:.2f}" for q, v in by_q.items()))
+
+
+def _collect_job(args):
+    family, task, q, policy, n, seed = args
+    return collect_task(family, task, q, policy, n, seed=seed)
+
+
+def _map_jobs(fn, args: list, workers: int, desc: str, progress: bool) -> list:
+    """[fn(a) for a in args], in order, over `workers` forked processes when workers > 1. Each
+    job seeds itself, so the result does not depend on the number of workers."""
+    if workers <= 1:
+        return [fn(a) for a in tqdm(args, desc=desc, mininterval=1.0, disable=not progress)]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=torch.set_num_threads, initargs=(1,)) as pool:
+        return list(tqdm(pool.map(fn, args), total=len(args), desc=desc, mininterval=1.0, disable=not progress))
 
 
 # --------------------------------------------------------------------------- pretrain
