@@ -71,6 +71,10 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     goals = torch.from_numpy(np.stack([t.params for t in family.test_tasks()]).astype(np.float32))
     assert torch.equal(z[:, :2], goals) and z[:, 2:].abs().sum() == 0
     assert "| Ours+CORRO |" in (out / "representation.md").read_text()
+    # rows of a warm-start quality that was not evaluated are left out, not failed
+    assert main(["experiment", "warm-start", "--out", str(out), *FAST]) == 0
+    ws = (out / "warm-start.md").read_text()
+    assert "| Prompt-DT expert |" in ws and "| MetaDiffuser expert |" in ws and "random |" not in ws
     assert pipeline.load_config(pipeline.RunDir(out / "ours-corro")).context.encoder == "corro"
 
 
