@@ -79,3 +79,10 @@ def test_experiment_tables_show_success_rates(tmp_path):
     text = (tmp_path / "warm-start.md").read_text()
     assert "| success_rate | oracle_success_rate |" in text and "| 0.900 | 1.000 |" in text
     assert "orderings" not in text  # no claim of Table 2 has both its columns here
+
+
+def test_the_medium_calibration_is_part_of_the_data_identity():
+    """A change in how many goals calibrate the medium mixture changes the data, so the family's
+    description (stored with the datasets) records it; families that calibrate on all tasks don't."""
+    assert get_family("metaworld-reach").describe()["calibration_tasks"] == 5
+    assert "calibration_tasks" not in get_family("point-robot").describe()

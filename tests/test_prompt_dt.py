@@ -104,7 +104,6 @@ def test_policy_feeds_the_training_layout_and_updates_return_to_go():
     for t in range(6):
         obs = rng.normal(size=(2, 2)).astype(np.float32)
         obs_hist.append(obs)
-        window = pol._window(torch.arange(2)) if t else None
         a = pol(obs, np.arange(2))
         w = pol._window(torch.arange(2))
         n_valid = min(t + 1, CFG.context)
@@ -115,7 +114,6 @@ def test_policy_feeds_the_training_layout_and_updates_return_to_go():
         r = rng.normal(size=2)
         rewards.append(r)
         pol.observe(r, np.arange(2))
-        del window
     expect = 4.0 / 2.0 - np.sum(rewards[:5], axis=0) / 2.0  # rtg at step 5 after five rewards
     assert np.allclose(pol.rtg[:, 5].numpy(), expect, atol=1e-6)
     assert pol.t.tolist() == [6, 6]

@@ -137,11 +137,12 @@ def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[st
         raise CheckpointError(f"{path} was trained with another config; it differs in {'; '.join(diff)}") from None
 
 
-def _stage_meta(kind: str, cfg: Config, seed: int, family, sections: tuple[str, ...], t0: float, **extra) -> dict:
-    """The JSON metadata every stage checkpoint carries: what made it, and with which config."""
+def _stage_meta(kind: str, cfg: Config, seed: int, family, sections: tuple[str, ...], config_hash: str, t0: float, **extra) -> dict:
+    """The JSON metadata every stage checkpoint carries: what made it, and with which config
+    (`config_hash` = `cfg.section_hash(*sections)`, which the stage already computed)."""
     return {
         "kind": kind,
-        "config_hash": cfg.section_hash(*sections),
+        "config_hash": config_hash,
         "env": cfg.env,
         "seed": seed,
         "obs_dim": family.obs_dim,
@@ -279,7 +280,7 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
         cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every, fixed_z
     )
     writer.close()
-    meta = _stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, t0, context=asdict(cfg.context))
+    meta = _stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, t0, context=asdict(cfg.context))
     save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
     clear_state(state)
     log(f"[pretrain] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
@@ -327,7 +328,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     args = (cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every)
     model = train_cvae(*args) if cfg.diffusion.generator == "cvae" else train_diffusion(*args)[0]
     writer.close()
-    meta = _stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion))
+    meta = _stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion))
     save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
     clear_state(state)
     log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
@@ -376,7 +377,7 @@ def train_prompt_dt_stage(cfg: Config, run: RunDir, seed: int, force: bool = Fal
     model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, gen, device, writer, progress, state, h, cfg.save_every)
     writer.close()
     # a fixed target return, as the original's per-env constant
-    meta = _stage_meta("prompt-dt", cfg, seed, family, PROMPT_DT_SECTIONS, t0, max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
+    meta = _stage_meta("prompt-dt", cfg, seed, family, PROMPT_DT_SECTIONS, h, t0, max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
     save_checkpoint(ckpt, {**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
     clear_state(state)
     log(f"[train] prompt-dt seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")

@@ -143,6 +143,39 @@ def run_steps(total: int, state: TrainingState, save_every: int, step_fn, bar=No
                 state.save(done)
 
 
+def train_loop(
+    desc: str,
+    total: int,
+    step_fn,
+    state: TrainingState,
+    save_every: int,
+    progress: bool = True,
+    writer=None,
+    tag: str = "",
+    log_every: int = 50,
+) -> None:
+    """The training loop every stage shares: a progress bar, resumable steps (`run_steps`) and
+    the losses that `step_fn(step)` returns (a dict of scalars) shown on the bar and written
+    to TensorBoard as `<tag>/<name>` every `log_every` steps and at the last step."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, desc=desc, disable=not progress, mininterval=1.0)
+
+    def logged_step(step: int) -> None:
+        losses = step_fn(step)
+        if losses and (step % log_every == 0 or step == total - 1):
+            vals = {k: float(v) for k, v in losses.items()}
+            bar.set_postfix({k: f"{v:.4f}" for k, v in vals.items()}, refresh=False)
+            if writer is not None:
+                for k, v in vals.items():
+                    writer.add_scalar(f"{tag}/{k}", v, step)
+
+    try:
+        run_steps(total, state, save_every, logged_step, bar)
+    finally:
+        bar.close()
+
+
 class StageBusy(RuntimeError):
     """Another process is running the same stage in the same run directory."""
 

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from tqdm.auto import tqdm
 
 from metadiffuser.config import DiffusionConfig, PlannerConfig
 from metadiffuser.context.models import ContextModel
@@ -23,7 +22,7 @@ from metadiffuser.diffusion.guidance import RewardGuide
 from metadiffuser.diffusion.solvers import randn_on
 from metadiffuser.diffusion.train import loss_weights
 from metadiffuser.nn.mlp import MLP
-from metadiffuser.resume import TrainingState, run_steps
+from metadiffuser.resume import TrainingState, train_loop
 
 
 class PlanCVAE(nn.Module):
@@ -87,7 +86,6 @@ def train_cvae(
     w[0, :obs_dim] = 0  # s_0 is given, not generated
     weights = w
     z_bank = z_bank.to(device)
-    bar = tqdm(total=cfg.steps, desc="train cvae", disable=not progress, mininterval=1.0)
     state = TrainingState(state_path, config_hash, {"model": model}, {"opt": opt}, {"gen": generator})
 
     def step_fn(step: int) -> None:
@@ -98,14 +96,9 @@ def train_cvae(
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        if step % 50 == 0 or step == cfg.steps - 1:
-            bar.set_postfix(loss=f"{loss.item():.4f}")
-            if writer is not None:
-                writer.add_scalar("cvae/loss", loss.item(), step)
-                writer.add_scalar("cvae/kl", parts["kl"], step)
+        return {"loss": loss.detach(), "kl": parts["kl"]}
 
-    run_steps(cfg.steps, state, save_every, step_fn, bar)
-    bar.close()
+    train_loop("train cvae", cfg.steps, step_fn, state, save_every, progress, writer, "cvae")
     return model.eval()
 
 

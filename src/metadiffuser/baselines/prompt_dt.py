@@ -14,19 +14,18 @@ test tasks' data into its normaliser, a leak).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
-from tqdm.auto import tqdm
 
 from metadiffuser.config import PromptDTConfig
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import Normalizer
 from metadiffuser.nn.gpt import CausalTransformer
-from metadiffuser.resume import TrainingState, run_steps
+from metadiffuser.resume import TrainingState, train_loop
 
 
 @dataclass
@@ -40,6 +39,7 @@ class Segments:
     rtg: torch.Tensor
     length: torch.Tensor
     task: torch.Tensor
+    _by_task: dict[int, torch.Tensor] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_datasets(cls, datasets: list[TaskDataset], obs_norm: Normalizer, return_scale: float) -> Segments:
@@ -62,14 +62,7 @@ class Segments:
         """Right-aligned windows of up to n steps from `start` (left-padded where the episode
         ends first, the layout the policy uses at the start of an episode)."""
         n_valid = torch.minimum(self.length[ep] - start, torch.tensor(n)).clamp(min=1)
-        j = torch.arange(n)[None, :]
-        pad = n - n_valid[:, None]
-        t = (start[:, None] + j - pad).clamp(min=0)
-        valid = j >= pad
-        t = torch.where(valid, t, torch.zeros_like(t))
-        e = ep[:, None].expand_as(t)
-        m = valid.float()
-        return {"s": self.s[e, t] * m[..., None], "a": self.a[e, t] * m[..., None], "rtg": self.rtg[e, t] * m, "t": t, "valid": valid}
+        return right_aligned(self.s, self.a, self.rtg, ep, start + n_valid - 1, n_valid, n)
 
     def sample(self, tasks: torch.Tensor, n: int, generator: torch.Generator, full: bool = False) -> dict[str, torch.Tensor]:
         """One window per listed task from a random episode of it; `full`: start so that all n
@@ -80,10 +73,24 @@ class Segments:
         return self.window(ep, start, n)
 
     def _random_episode(self, task: int, generator: torch.Generator) -> torch.Tensor:
-        eps = self.episodes_of(task)
-        if len(eps) == 0:
+        if self._by_task is None:  # per-task episode lists, built once (a nonzero per draw was slow)
+            self._by_task = {int(t): self.episodes_of(int(t)) for t in torch.unique(self.task)}
+        eps = self._by_task.get(task)
+        if eps is None or len(eps) == 0:
             raise ValueError(f"task {task} has no episodes to cut segments from")
         return eps[int(torch.randint(0, len(eps), (1,), generator=generator))]
+
+
+def right_aligned(s: torch.Tensor, a: torch.Tensor, rtg: torch.Tensor, rows: torch.Tensor, last: torch.Tensor, n_valid: torch.Tensor, n: int) -> dict[str, torch.Tensor]:
+    """n-slot windows of rows `rows` ending at step `last`, their `n_valid` steps right-aligned
+    and the slots before them zero: the one layout shared by training segments and the policy's
+    running context (a mismatch between the two would be a silent train/test skew)."""
+    j = torch.arange(n)[None, :]
+    valid = j >= (n - n_valid[:, None])
+    t = torch.where(valid, last[:, None] - (n - 1) + j, torch.zeros((), dtype=torch.long))
+    e = rows[:, None].expand_as(t)
+    m = valid.float()
+    return {"s": s[e, t] * m[..., None], "a": a[e, t] * m[..., None], "rtg": rtg[e, t] * m, "t": t, "valid": valid}
 
 
 def returns_to_go(rewards: np.ndarray) -> np.ndarray:
@@ -154,7 +161,6 @@ def train_prompt_dt(
     """AdamW with linear warm-up (the lr follows from the step, so a resumed run matches)."""
     model = model.to(device).train()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    bar = tqdm(total=cfg.steps, desc="train prompt-dt", disable=not progress, mininterval=1.0)
     state = TrainingState(state_path, config_hash, {"model": model}, {"opt": opt}, {"gen": generator})
 
     def step_fn(step: int) -> None:
@@ -168,13 +174,9 @@ def train_prompt_dt(
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 0.25)
         opt.step()
-        if step % 50 == 0 or step == cfg.steps - 1:
-            bar.set_postfix(loss=f"{loss.item():.4f}")
-            if writer is not None:
-                writer.add_scalar("prompt_dt/action_loss", loss.item(), step)
+        return {"action_loss": loss.detach()}
 
-    run_steps(cfg.steps, state, save_every, step_fn, bar)
-    bar.close()
+    train_loop("train prompt-dt", cfg.steps, step_fn, state, save_every, progress, writer, "prompt_dt")
     return model.eval()
 
 
@@ -195,12 +197,7 @@ class PromptDTPolicy:
     def _window(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
         K = self.model.context
         t = self.t[idx]
-        pos = t[:, None] - (K - 1) + torch.arange(K)[None, :]
-        valid = pos >= 0
-        pos = pos.clamp(min=0)
-        e = idx[:, None].expand_as(pos)
-        m = valid.float()
-        return {"s": self.s[e, pos] * m[..., None], "a": self.a[e, pos] * m[..., None], "rtg": self.rtg[e, pos] * m, "t": pos, "valid": valid}
+        return right_aligned(self.s, self.a, self.rtg, idx, t, torch.clamp(t + 1, max=K), K)
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -5,13 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from tqdm.auto import tqdm
 
 from metadiffuser.config import ContextConfig
 from metadiffuser.context.corro import RelabelModel, corro_losses
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.prepare import Ragged
-from metadiffuser.resume import TrainingState, run_steps
+from metadiffuser.resume import TrainingState, train_loop
 
 
 def split_transitions(tr: torch.Tensor, obs_dim: int, act_dim: int):
@@ -45,7 +44,6 @@ def pretrain_context(
         modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(device)
     opt = torch.optim.Adam([p for m in modules.values() for p in m.parameters()], lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
-    bar = tqdm(total=cfg.steps, desc="pretrain context", disable=not progress, mininterval=1.0)
     state = TrainingState(state_path, config_hash, modules, {"opt": opt}, {"gen": generator})
 
     def step_fn(step: int) -> None:
@@ -66,15 +64,9 @@ def pretrain_context(
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()
-        if step % 50 == 0 or step == cfg.steps - 1:
-            vals = {k: float(v.detach()) for k, v in losses.items()}
-            bar.set_postfix(reward=f"{vals['reward']:.4f}", dyn=f"{vals['dynamics']:.4f}")
-            if writer is not None:
-                for k, v in vals.items():
-                    writer.add_scalar(f"context/{k}_loss", v, step)
+        return {f"{k}_loss": v.detach() for k, v in losses.items()}
 
-    run_steps(cfg.steps, state, save_every, step_fn, bar)
-    bar.close()
+    train_loop("pretrain context", cfg.steps, step_fn, state, save_every, progress, writer, "context")
     model.eval()
     return model
 

@@ -105,7 +105,7 @@ def make_behaviour_policies(family: TaskFamily, train: list[Task], data_cfg, see
         policies = {"expert": expert, "medium": ExpertPolicy(family.medium_action), "random": random}
         return policies, {"medium_source": "shipped SAC snapshot", "experts": family.expert_info()}
     expert, rnd = ExpertPolicy(family.expert_action), RandomPolicy(family.act_dim)
-    n_calib = getattr(family, "calibration_tasks", None) or len(train)  # 500-step families calibrate on a few tasks
+    n_calib = family.calibration_tasks or len(train)  # 500-step families calibrate on a few tasks
     p_medium, calib = calibrate_medium(family, train[:n_calib], expert, rnd, seed=seed, target=data_cfg.medium_target)
     return behaviour_policies(family, data_cfg.expert_noise, p_medium, data_cfg.expert_random_prob), calib
 

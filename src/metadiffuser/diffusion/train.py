@@ -6,13 +6,12 @@ import copy
 from pathlib import Path
 
 import torch
-from tqdm.auto import tqdm
 
 from metadiffuser.config import DiffusionConfig
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.nn.temporal_unet import TemporalUnet
-from metadiffuser.resume import TrainingState, run_steps
+from metadiffuser.resume import TrainingState, train_loop
 
 
 class EMA:
@@ -82,7 +81,6 @@ def train_diffusion(
     mask = first_state_mask(cfg.horizon, obs_dim, act_dim).to(device)
     weights = loss_weights(cfg.horizon, obs_dim, act_dim, cfg.action_weight).to(device)
     z_bank = z_bank.to(device)
-    bar = tqdm(total=cfg.steps, desc="train diffusion", disable=not progress, mininterval=1.0)
     state = TrainingState(state_path, config_hash, {"model": model, "ema": ema.model}, {"opt": opt}, {"gen": generator})
 
     def step_fn(step: int) -> None:
@@ -99,11 +97,7 @@ def train_diffusion(
                 ema.copy_from(model)
             else:
                 ema.update(model)
-        if step % 50 == 0 or step == cfg.steps - 1:
-            bar.set_postfix(loss=f"{loss.item():.4f}")
-            if writer is not None:
-                writer.add_scalar("diffusion/loss", loss.item(), step)
+        return {"loss": loss.detach()}
 
-    run_steps(cfg.steps, state, save_every, step_fn, bar)
-    bar.close()
+    train_loop("train diffusion", cfg.steps, step_fn, state, save_every, progress, writer, "diffusion")
     return ema.model, diffusion

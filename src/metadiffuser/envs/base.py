@@ -56,6 +56,9 @@ class TaskFamily(abc.ABC):
     n_tasks: int = 40
     n_test: int = 10
     task_seed: int = 0
+    # Analytic-expert families calibrate their medium mixture on this many train tasks (None: all
+    # of them); it shapes the data, so describe() records it and a change re-collects.
+    calibration_tasks: int | None = None
 
     @abc.abstractmethod
     def _sample_params(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -113,4 +116,4 @@ class TaskFamily(abc.ABC):
             "n_tasks": self.n_tasks,
             "n_test": self.n_test,
             "task_seed": self.task_seed,
-        }
+        } | ({"calibration_tasks": self.calibration_tasks} if self.calibration_tasks is not None else {})
