@@ -12,7 +12,7 @@ from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
 from metadiffuser.envs import get_family  # noqa: E402
 from metadiffuser.experts.store import ROLES, shipped_path  # noqa: E402
 
-SHIPPED = ("cheetah-vel", "cheetah-dir")  # families whose experts are committed
+SHIPPED = ("cheetah-vel", "cheetah-dir", "hopper-param")  # families whose experts are committed
 
 
 @pytest.mark.parametrize("env", SHIPPED)
@@ -25,9 +25,9 @@ def test_shipped_experts_are_small_and_ordered(env):
     info = family.expert_info()
     assert info["medium"]["step"] < info["expert"]["step"]
     assert info["expert"]["random_return"] < info["medium"]["eval_return"] < info["expert"]["eval_return"]
-    task = family.test_tasks()[0]
+    tasks = family.test_tasks()[:4]  # a few tasks: one episode of one task is too noisy for Hopper
     ret = {
-        name: rollout(family, task, pol, 1, seed=3)[0].episode_return
+        name: sum(rollout(family, t, pol, 1, seed=3)[0].episode_return for t in tasks) / len(tasks)
         for name, pol in (("expert", ExpertPolicy(family.expert_action)), ("medium", ExpertPolicy(family.medium_action)), ("random", RandomPolicy(family.act_dim)))
     }
     assert ret["expert"] > ret["medium"] > ret["random"], ret
