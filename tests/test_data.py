@@ -43,6 +43,23 @@ def test_plan_windows_stay_inside_episodes():
         plan_windows(eps, 8)
 
 
+def test_terminated_episodes_continue_into_their_absorbing_state():
+    """A fallen Hopper's episode gives a window from every step; past the end the terminal state is
+    held with zero actions. A truncated episode of the same length gives none past its end."""
+    ep = _episode(3)
+    ep.terminations[-1], ep.truncations[-1] = True, False
+    w = plan_windows([ep], 4)
+    assert w.shape == (3, 4, 4)
+    assert np.array_equal(w[0, :3, :2], ep.observations[:3]) and np.array_equal(w[0, :3, 2:], ep.actions)
+    assert np.array_equal(w[0, 3, :2], ep.observations[3]) and np.all(w[0, 3, 2:] == 0)
+    assert np.array_equal(w[2, 0, :2], ep.observations[2]) and np.array_equal(w[2, 0, 2:], ep.actions[2])
+    assert all(np.array_equal(w[2, k, :2], ep.observations[3]) for k in (1, 2, 3))
+    long = _episode(6)
+    long.terminations[-1], long.truncations[-1] = True, False
+    assert plan_windows([long], 4).shape[0] == 6  # 3 inside + 3 running into the end
+    assert plan_windows([_episode(6)], 4).shape[0] == 3  # truncated: inside only
+
+
 def test_context_windows_are_consecutive_transitions():
     ep = _episode(5)
     w = context_windows([ep], 2)

@@ -3,7 +3,12 @@
 * plan windows, length H: rows [s_t, a_t] that the diffusion model generates;
 * context windows, length h: rows (s_t, a_t, r_t, s_{t+1}) that the encoder reads.
 
-Plan windows never cross an episode boundary; episodes shorter than H are skipped. Context
+Plan windows never cross an episode boundary. A truncated episode gives its length-H slices (none
+if it is shorter than H); an episode that ended by *termination* (Hopper or Walker falling, an
+Ant flipping) is continued past its end by its terminal state, held with zero actions, as an
+absorbing state, and gives a window from every step: otherwise the data of a weak expert (every
+episode of a task falling before H steps) has no plan windows at all, and the planner never
+sees how a trajectory ends. Context
 windows do not either, except that episodes shorter than h (a random policy's Hopper falls
 within ~20 steps) are joined end to end so they still give windows: every row stays a real
 transition of the task, which is all the context encoder needs.
@@ -21,13 +26,20 @@ def _starts(T: int, length: int) -> range:
 
 
 def plan_windows(episodes: list[Episode], horizon: int) -> np.ndarray:
-    """[M, H, obs_dim + act_dim]: every length-H slice of [s_t, a_t] inside an episode."""
+    """[M, H, obs_dim + act_dim]: every length-H slice of [s_t, a_t] inside an episode, and for a
+    terminated episode also the slices that run past its end into the absorbing terminal state."""
     if horizon < 1:
         raise ValueError(f"planning horizon must be >= 1, got {horizon}")
     out = []
     for ep in episodes:
         rows = np.concatenate([ep.observations[:-1], ep.actions], axis=1)
-        out.extend(rows[t : t + horizon] for t in _starts(len(ep), horizon))
+        if ep.terminations[-1]:
+            absorbing = np.concatenate([ep.observations[-1], np.zeros(ep.actions.shape[1], rows.dtype)])
+            rows = np.concatenate([rows, np.repeat(absorbing[None], horizon - 1, axis=0)])
+            starts = range(len(ep))
+        else:
+            starts = _starts(len(ep), horizon)
+        out.extend(rows[t : t + horizon] for t in starts)
     if not out:
         raise ValueError(f"no episode is at least {horizon} steps long: cannot cut plan windows of H={horizon}")
     return np.stack(out).astype(np.float32)
