@@ -12,7 +12,7 @@ from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
 from metadiffuser.envs import get_family  # noqa: E402
 from metadiffuser.experts.store import ROLES, shipped_path  # noqa: E402
 
-SHIPPED = ("cheetah-vel", "cheetah-dir", "hopper-param", "walker-param")  # families whose experts are committed
+SHIPPED = ("cheetah-vel", "cheetah-dir", "ant-dir", "hopper-param", "walker-param")  # every MuJoCo family
 
 
 @pytest.mark.parametrize("env", SHIPPED)
