@@ -165,7 +165,7 @@ def train_loop(
         losses = step_fn(step)
         if losses and (step % log_every == 0 or step == total - 1):
             vals = {k: float(v) for k, v in losses.items()}
-            bar.set_postfix({k: f"{v:.4f}" for k, v in vals.items()}, refresh=False)
+            bar.set_postfix({k: f"{v:.4g}" for k, v in vals.items()}, refresh=False)
             if writer is not None:
                 for k, v in vals.items():
                     writer.add_scalar(f"{tag}/{k}", v, step)
