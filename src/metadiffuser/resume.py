@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from tqdm.auto import tqdm
 
 from metadiffuser.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
@@ -157,8 +158,6 @@ def train_loop(
     """The training loop every stage shares: a progress bar, resumable steps (`run_steps`) and
     the losses that `step_fn(step)` returns (a dict of scalars) shown on the bar and written
     to TensorBoard as `<tag>/<name>` every `log_every` steps and at the last step."""
-    from tqdm.auto import tqdm
-
     bar = tqdm(total=total, desc=desc, disable=not progress, mininterval=1.0)
 
     def logged_step(step: int) -> None:

@@ -14,7 +14,8 @@ test tasks' data into its normaliser, a leak).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,6 @@ class Segments:
     rtg: torch.Tensor
     length: torch.Tensor
     task: torch.Tensor
-    _by_task: dict[int, torch.Tensor] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_datasets(cls, datasets: list[TaskDataset], obs_norm: Normalizer, return_scale: float) -> Segments:
@@ -58,6 +58,11 @@ class Segments:
     def episodes_of(self, task: int) -> torch.Tensor:
         return torch.nonzero(self.task == task).squeeze(1)
 
+    @cached_property
+    def _by_task(self) -> dict[int, torch.Tensor]:
+        """Each task's episode indices, found once (a `nonzero` per drawn segment was slow)."""
+        return {int(t): self.episodes_of(int(t)) for t in torch.unique(self.task)}
+
     def window(self, ep: torch.Tensor, start: torch.Tensor, n: int) -> dict[str, torch.Tensor]:
         """Right-aligned windows of up to n steps from `start` (left-padded where the episode
         ends first, the layout the policy uses at the start of an episode)."""
@@ -73,8 +78,6 @@ class Segments:
         return self.window(ep, start, n)
 
     def _random_episode(self, task: int, generator: torch.Generator) -> torch.Tensor:
-        if self._by_task is None:  # per-task episode lists, built once (a nonzero per draw was slow)
-            self._by_task = {int(t): self.episodes_of(int(t)) for t in torch.unique(self.task)}
         eps = self._by_task.get(task)
         if eps is None or len(eps) == 0:
             raise ValueError(f"task {task} has no episodes to cut segments from")
@@ -163,7 +166,7 @@ def train_prompt_dt(
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     state = TrainingState(state_path, config_hash, {"model": model}, {"opt": opt}, {"gen": generator})
 
-    def step_fn(step: int) -> None:
+    def step_fn(step: int) -> dict[str, torch.Tensor]:
         for g in opt.param_groups:
             g["lr"] = cfg.lr * min(1.0, (step + 1) / max(cfg.warmup_steps, 1))
         tasks = torch.randint(0, n_tasks, (cfg.batch_size,), generator=generator)

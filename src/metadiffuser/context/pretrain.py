@@ -46,7 +46,7 @@ def pretrain_context(
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
     state = TrainingState(state_path, config_hash, modules, {"opt": opt}, {"gen": generator})
 
-    def step_fn(step: int) -> None:
+    def step_fn(step: int) -> dict[str, torch.Tensor]:
         tasks = torch.randint(0, trans.n_tasks, (cfg.batch_tasks,), generator=generator)
         quality = torch.randint(0, n_q, (cfg.batch_tasks,), generator=generator)
         n_win = int(torch.randint(1, cfg.max_windows + 1, (1,), generator=generator))

@@ -83,7 +83,7 @@ def train_diffusion(
     z_bank = z_bank.to(device)
     state = TrainingState(state_path, config_hash, {"model": model, "ema": ema.model}, {"opt": opt}, {"gen": generator})
 
-    def step_fn(step: int) -> None:
+    def step_fn(step: int) -> dict[str, torch.Tensor]:
         tasks = torch.randint(0, n_tasks, (cfg.batch_size,), generator=generator)
         x0 = plans.sample(tasks, 1, generator)[:, 0].to(device)
         z = z_bank[tasks.to(device), torch.randint(0, n_bank, (cfg.batch_size,), generator=generator).to(device)]

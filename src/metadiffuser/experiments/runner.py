@@ -24,7 +24,7 @@ from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdo
 from metadiffuser.experiments.definitions import Arm, Experiment
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
 
-EVAL_ONLY = ("planner", "eval", "seeds", "threads", "workers", "device", "save_every")
+EVAL_ONLY = ("planner", "eval", *pipeline.RUNTIME_KEYS)  # what an eval-only arm may change
 
 
 def _eval_only(base: Config, cfg: Config) -> bool:
