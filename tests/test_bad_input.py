@@ -19,6 +19,7 @@ from metadiffuser.data.episodes import DatasetError, Episode, TaskDataset
 from metadiffuser.data.policies import ExpertPolicy, RandomPolicy
 from metadiffuser.data.storage import dataset_id, import_minari, load_task_dataset, read_index, save_collection
 from metadiffuser.envs import get_family
+from metadiffuser.resume import TrainRuntime
 
 FAM = get_family("point-robot")
 
@@ -206,7 +207,7 @@ def test_model_input_problems_are_named():
     import dataclasses
 
     with pytest.raises(ValueError, match=r"beta must be in \[0, 1\]"):
-        train_diffusion(dataclasses.replace(d, beta=1.5), None, torch.zeros(1, 1, 4), 2, 2, torch.Generator(), torch.device("cpu"))
+        train_diffusion(dataclasses.replace(d, beta=1.5), None, torch.zeros(1, 1, 4), 2, 2, TrainRuntime(torch.Generator(), torch.device("cpu")))
 
 
 def test_checkpoint_of_another_config_names_the_fields(tmp_path, capsys):

@@ -11,6 +11,7 @@ from metadiffuser.context.corro import CorroEncoder, RelabelModel, corro_losses,
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import pretrain_context
 from metadiffuser.data.prepare import Ragged
+from metadiffuser.resume import TrainRuntime
 
 
 def test_info_nce_closed_form():
@@ -66,7 +67,7 @@ def test_contrastive_training_separates_reward_tasks():
         trans.append(tr.numpy())
         wins.append(tr[:398].unfold(0, 2, 1).permute(0, 2, 1).contiguous().numpy())
     cfg = ContextConfig(encoder="corro", h=2, z_dim=8, enc_hidden=32, model_hidden=32, max_windows=4, batch_tasks=32, steps=150, lr=3e-3)
-    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, torch.Generator().manual_seed(1), torch.device("cpu"), progress=False)
+    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, TrainRuntime(torch.Generator().manual_seed(1), torch.device("cpu"), progress=False))
     with torch.no_grad():
         z = torch.stack([model.encode(torch.from_numpy(w[None, i * 20 : i * 20 + 8])) for w in wins for i in range(2)]).squeeze(1)
     sim = z @ z.T

@@ -10,6 +10,7 @@ from metadiffuser.diffusion.guidance import cfg_combine
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.nn.temporal_unet import TemporalUnet
 from metadiffuser.planning.planner import Planner
+from metadiffuser.resume import TrainRuntime
 
 
 def _planner(conditional=True, **kw):
@@ -128,7 +129,7 @@ def test_cvae_planner_learns_plans_and_keeps_the_state():
     plans[0][..., 2:], plans[1][..., 2:] = 1.0, -1.0
     z_bank = torch.stack([torch.full((4, 8), -1.0), torch.full((4, 8), 1.0)])
     d = dataclasses.replace(make_config("point-robot", "quick").diffusion, horizon=4, steps=400, batch_size=64, lr=3e-3, generator="cvae", cvae_hidden=64)
-    model = train_cvae(d, Ragged.from_list(plans), z_bank, 2, 2, torch.Generator().manual_seed(0), torch.device("cpu"), progress=False)
+    model = train_cvae(d, Ragged.from_list(plans), z_bank, 2, 2, TrainRuntime(torch.Generator().manual_seed(0), torch.device("cpu"), progress=False))
     assert isinstance(model, PlanCVAE)
     p = _planner()
     cp = CVAEPlanner(model, p.norms, p.context, p.cfg, 2, 2)

@@ -12,6 +12,7 @@ from metadiffuser.config import PromptDTConfig
 from metadiffuser.data.episodes import Episode, TaskDataset
 from metadiffuser.data.normalizer import Normalizer
 from metadiffuser.envs.base import Task
+from metadiffuser.resume import TrainRuntime
 
 CFG = PromptDTConfig(embed_dim=16, n_layer=2, n_head=2, context=4, prompt_len=2, dropout=0.0)
 
@@ -126,7 +127,7 @@ def test_learns_to_follow_its_prompt():
     seg = Segments.from_datasets(ds, IDENTITY, return_scale=10.0)
     cfg = dataclasses.replace(CFG, steps=150, batch_size=16, lr=3e-3, warmup_steps=10)
     torch.manual_seed(0)
-    model = train_prompt_dt(cfg, seg, 2, PromptDT(2, 1, cfg, 8), torch.Generator().manual_seed(0), torch.device("cpu"), progress=False)
+    model = train_prompt_dt(cfg, seg, 2, PromptDT(2, 1, cfg, 8), TrainRuntime(torch.Generator().manual_seed(0), torch.device("cpu"), progress=False))
     g = torch.Generator().manual_seed(1)
     prompt = seg.sample(torch.tensor([0, 1]), cfg.prompt_len, g, full=True)
     window = seg.sample(torch.tensor([0, 1]), cfg.context, g)

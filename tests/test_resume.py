@@ -14,6 +14,7 @@ from metadiffuser.config import make_config
 from metadiffuser.context.pretrain import pretrain_context
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.diffusion.train import train_diffusion
+from metadiffuser.resume import TrainRuntime
 
 OBS, ACT = 3, 2
 
@@ -43,9 +44,7 @@ def _context_run(tmp_path, stop=None, cfg=None):
     windows, trans = _ragged(rng, 4, (c.h, 2 * OBS + ACT + 1)), _ragged(rng, 4, (2 * OBS + ACT + 1,))
     torch.manual_seed(1)
     gen = torch.Generator().manual_seed(5)
-    return pretrain_context(
-        c, windows, trans, OBS, ACT, gen, torch.device("cpu"), StopAt(stop), False, tmp_path / "ctx.state.safetensors", "hash-a", 50
-    )
+    return pretrain_context(c, windows, trans, OBS, ACT, TrainRuntime(gen, torch.device("cpu"), StopAt(stop), False, tmp_path / "ctx.state.safetensors", "hash-a", 50))
 
 
 def test_context_pretraining_resumes_bit_identical(tmp_path):
@@ -67,7 +66,7 @@ def test_diffusion_training_resumes_bit_identical(tmp_path):
     def go(sub, stop=None):
         torch.manual_seed(1)
         gen = torch.Generator().manual_seed(5)
-        model, _ = train_diffusion(d, plans, z_bank, OBS, ACT, gen, torch.device("cpu"), StopAt(stop), False, tmp_path / sub / "s.safetensors", "h", 50)
+        model, _ = train_diffusion(d, plans, z_bank, OBS, ACT, TrainRuntime(gen, torch.device("cpu"), StopAt(stop), False, tmp_path / sub / "s.safetensors", "h", 50))
         return model
 
     full = go("full")
@@ -85,7 +84,7 @@ def test_state_of_another_config_is_refused(tmp_path):
     c = dataclasses.replace(make_config("point-robot", "quick").context, steps=120, h=2)
     windows, trans = _ragged(rng, 4, (c.h, 2 * OBS + ACT + 1)), _ragged(rng, 4, (2 * OBS + ACT + 1,))
     with pytest.raises(CheckpointError, match="cannot resume"):
-        pretrain_context(c, windows, trans, OBS, ACT, torch.Generator(), torch.device("cpu"), None, False, tmp_path / "ctx.state.safetensors", "hash-b", 50)
+        pretrain_context(c, windows, trans, OBS, ACT, TrainRuntime(torch.Generator(), torch.device("cpu"), None, False, tmp_path / "ctx.state.safetensors", "hash-b", 50))
 
 
 def test_a_stage_runs_in_one_process_at_a_time(tmp_path):

@@ -17,6 +17,8 @@ from __future__ import annotations
 import functools
 import json
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
@@ -42,7 +44,7 @@ from metadiffuser.envs import get_family
 from metadiffuser.evaluation.report import csv_table, make_record, markdown_table, summarize, summary_columns, write_results
 from metadiffuser.evaluation.rollout import TimedPolicy, infer_contexts, oracle_policy, run_episodes
 from metadiffuser.planning.planner import Planner, ReplanningPolicy
-from metadiffuser.resume import StageLock, clear_state
+from metadiffuser.resume import StageLock, TrainRuntime, clear_state
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads, tb_writer
 
 CONTEXT_SECTIONS = ("data", "context")
@@ -258,6 +260,22 @@ def _context_data(cfg: Config, family, by_q: dict, norms: TrajectoryNormalizers)
     return context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
 
 
+@contextmanager
+def _training(cfg: Config, run: RunDir, seed: int, stage: str, section_hash: str, generator: torch.Generator, force: bool, progress: bool) -> Iterator[TrainRuntime]:
+    """The runtime of one stage's training: its TensorBoard writer (closed afterwards) and its
+    resumable state, started afresh with `force` and removed only when the body finished (it
+    writes the stage's checkpoint), so a failure leaves the state to resume from."""
+    state = run.state(seed, stage)
+    if force:
+        clear_state(state)
+    writer = tb_writer(run.tb(f"seed_{seed}/{stage}"))
+    try:
+        yield TrainRuntime(generator, resolve_device(cfg.device), writer, progress, state, section_hash, cfg.save_every)
+    finally:
+        writer.close()
+    clear_state(state)
+
+
 @_locked("pretrain")
 def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
     ckpt = run.context_ckpt(seed)
@@ -268,21 +286,12 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
     family, tasks, by_q = _train_data(cfg, run)
     norms = fit_normalizers([ds for q in by_q for ds in by_q[q]])
     windows, trans = _context_data(cfg, family, by_q, norms)
-    gen = seed_everything(seed)
-    device = resolve_device(cfg.device)
-    writer = tb_writer(run.tb(f"seed_{seed}/context"))
     t0 = time.time()
-    state = run.state(seed, "context")
-    if force:
-        clear_state(state)
     fixed_z = gt_contexts(family, tasks, cfg.context.z_dim) if cfg.context.encoder == "gt" else None
-    model = pretrain_context(
-        cfg.context, windows, trans, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every, fixed_z
-    )
-    writer.close()
-    meta = _stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, t0, context=asdict(cfg.context))
-    save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
-    clear_state(state)
+    with _training(cfg, run, seed, "context", h, seed_everything(seed), force, progress) as rt:
+        model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, rt, fixed_z)
+        meta = _stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, t0, context=asdict(cfg.context))
+        save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
     log(f"[pretrain] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
 
 
@@ -320,17 +329,12 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
                 zs.append(encode_task_windows(context, windows.group(i * n_q + q), cfg.diffusion.z_windows, gen, n_sets=per_q).cpu())
             bank.append(torch.cat(zs)[: cfg.diffusion.z_bank])
         z_bank = torch.stack(bank)
-    writer = tb_writer(run.tb(f"seed_{seed}/diffusion"))
     t0 = time.time()
-    state = run.state(seed, "diffusion")
-    if force:
-        clear_state(state)
-    args = (cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, gen, device, writer, progress, state, h, cfg.save_every)
-    model = train_cvae(*args) if cfg.diffusion.generator == "cvae" else train_diffusion(*args)[0]
-    writer.close()
-    meta = _stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion))
-    save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
-    clear_state(state)
+    with _training(cfg, run, seed, "diffusion", h, gen, force, progress) as rt:
+        args = (cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
+        model = train_cvae(*args) if cfg.diffusion.generator == "cvae" else train_diffusion(*args)[0]
+        meta = _stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion))
+        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
     log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
 
 
@@ -366,20 +370,13 @@ def train_prompt_dt_stage(cfg: Config, run: RunDir, seed: int, force: bool = Fal
     returns = np.array([e.episode_return for ds in expert for e in ds.episodes])
     scale = float(max(np.abs(returns).max(), 1e-6))
     segments = Segments.from_datasets(expert, obs_norm, scale)
-    gen = seed_everything(seed + 2)
-    device = resolve_device(cfg.device)
     model = PromptDT(family.obs_dim, family.act_dim, cfg.prompt_dt, family.episode_length)
-    writer = tb_writer(run.tb(f"seed_{seed}/prompt_dt"))
-    state = run.state(seed, "prompt_dt")
-    if force:
-        clear_state(state)
     t0 = time.time()
-    model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, gen, device, writer, progress, state, h, cfg.save_every)
-    writer.close()
-    # a fixed target return, as the original's per-env constant
-    meta = _stage_meta("prompt-dt", cfg, seed, family, PROMPT_DT_SECTIONS, h, t0, max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
-    save_checkpoint(ckpt, {**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
-    clear_state(state)
+    with _training(cfg, run, seed, "prompt_dt", h, seed_everything(seed + 2), force, progress) as rt:
+        model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, rt)
+        # a fixed target return, as the original's per-env constant
+        meta = _stage_meta("prompt-dt", cfg, seed, family, PROMPT_DT_SECTIONS, h, t0, max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
+        save_checkpoint(ckpt, {**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
     log(f"[train] prompt-dt seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
 
 

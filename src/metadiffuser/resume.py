@@ -8,7 +8,9 @@ batches and noise as an uninterrupted one, so on CPU it ends bit-identical.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from tqdm.auto import tqdm
@@ -173,6 +175,27 @@ def train_loop(
         run_steps(total, state, save_every, logged_step, bar)
     finally:
         bar.close()
+
+
+@dataclass(frozen=True)
+class TrainRuntime:
+    """How a training stage runs, apart from what it learns: the generator its batches and noise
+    come from, the device, where losses go (a TensorBoard writer, a progress bar) and where its
+    resumable state lives. Every trainer takes one, so the stages share one calling convention."""
+
+    generator: torch.Generator
+    device: torch.device
+    writer: Any = None
+    progress: bool = True
+    state_path: Path | None = None
+    config_hash: str = ""  # tags the state, so a state from another config is never resumed
+    save_every: int = 1000
+
+    def state(self, modules: dict, optimizers: dict) -> TrainingState:
+        return TrainingState(self.state_path, self.config_hash, modules, optimizers, {"gen": self.generator})
+
+    def loop(self, desc: str, total: int, step_fn, state: TrainingState, tag: str) -> None:
+        train_loop(desc, total, step_fn, state, self.save_every, self.progress, self.writer, tag)
 
 
 class StageBusy(RuntimeError):

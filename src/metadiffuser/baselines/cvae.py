@@ -8,8 +8,6 @@ highest. Trained by the ELBO (weighted reconstruction like the diffusion loss + 
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import torch
 from torch import nn
@@ -22,7 +20,7 @@ from metadiffuser.diffusion.guidance import RewardGuide
 from metadiffuser.diffusion.solvers import randn_on
 from metadiffuser.diffusion.train import loss_weights
 from metadiffuser.nn.mlp import MLP
-from metadiffuser.resume import TrainingState, train_loop
+from metadiffuser.resume import TrainRuntime
 
 
 class PlanCVAE(nn.Module):
@@ -70,15 +68,10 @@ def train_cvae(
     z_bank: torch.Tensor,
     obs_dim: int,
     act_dim: int,
-    generator: torch.Generator,
-    device: torch.device,
-    writer=None,
-    progress: bool = True,
-    state_path: Path | None = None,
-    config_hash: str = "",
-    save_every: int = 1000,
+    rt: TrainRuntime,
 ) -> PlanCVAE:
     """The CVAE on the same plan windows and z bank as the diffusion model (same batch, steps, lr)."""
+    generator, device = rt.generator, rt.device
     n_tasks, n_bank, z_dim = z_bank.shape
     model = PlanCVAE(cfg.horizon, obs_dim, act_dim, z_dim, cfg.cvae_latent, cfg.cvae_hidden).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -86,7 +79,7 @@ def train_cvae(
     w[0, :obs_dim] = 0  # s_0 is given, not generated
     weights = w
     z_bank = z_bank.to(device)
-    state = TrainingState(state_path, config_hash, {"model": model}, {"opt": opt}, {"gen": generator})
+    state = rt.state({"model": model}, {"opt": opt})
 
     def step_fn(step: int) -> dict[str, torch.Tensor]:
         tasks = torch.randint(0, n_tasks, (cfg.batch_size,), generator=generator)
@@ -98,7 +91,7 @@ def train_cvae(
         opt.step()
         return {"loss": loss.detach(), "kl": parts["kl"]}
 
-    train_loop("train cvae", cfg.steps, step_fn, state, save_every, progress, writer, "cvae")
+    rt.loop("train cvae", cfg.steps, step_fn, state, "cvae")
     return model.eval()
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -26,7 +25,7 @@ from metadiffuser.config import PromptDTConfig
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import Normalizer
 from metadiffuser.nn.gpt import CausalTransformer
-from metadiffuser.resume import TrainingState, train_loop
+from metadiffuser.resume import TrainRuntime
 
 
 @dataclass
@@ -153,18 +152,13 @@ def train_prompt_dt(
     segments: Segments,
     n_tasks: int,
     model: PromptDT,
-    generator: torch.Generator,
-    device: torch.device,
-    writer=None,
-    progress: bool = True,
-    state_path: Path | None = None,
-    config_hash: str = "",
-    save_every: int = 1000,
+    rt: TrainRuntime,
 ) -> PromptDT:
     """AdamW with linear warm-up (the lr follows from the step, so a resumed run matches)."""
+    generator, device = rt.generator, rt.device
     model = model.to(device).train()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    state = TrainingState(state_path, config_hash, {"model": model}, {"opt": opt}, {"gen": generator})
+    state = rt.state({"model": model}, {"opt": opt})
 
     def step_fn(step: int) -> dict[str, torch.Tensor]:
         for g in opt.param_groups:
@@ -179,7 +173,7 @@ def train_prompt_dt(
         opt.step()
         return {"action_loss": loss.detach()}
 
-    train_loop("train prompt-dt", cfg.steps, step_fn, state, save_every, progress, writer, "prompt_dt")
+    rt.loop("train prompt-dt", cfg.steps, step_fn, state, "prompt_dt")
     return model.eval()
 
 

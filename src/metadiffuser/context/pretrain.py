@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 
 from metadiffuser.config import ContextConfig
 from metadiffuser.context.corro import RelabelModel, corro_losses
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.prepare import Ragged
-from metadiffuser.resume import TrainingState, train_loop
+from metadiffuser.resume import TrainRuntime
 
 
 def split_transitions(tr: torch.Tensor, obs_dim: int, act_dim: int):
@@ -24,27 +22,22 @@ def pretrain_context(
     trans: Ragged,
     obs_dim: int,
     act_dim: int,
-    generator: torch.Generator,
-    device: torch.device,
-    writer=None,
-    progress: bool = True,
-    state_path: Path | None = None,
-    config_hash: str = "",
-    save_every: int = 1000,
+    rt: TrainRuntime,
     fixed_z: torch.Tensor | None = None,
 ) -> ContextModel:
-    """Trains E, R, P jointly; with `state_path`, checkpoints every `save_every` steps and
+    """Trains E, R, P jointly; with `rt.state_path`, checkpoints every `rt.save_every` steps and
     resumes from there (bit-identical on CPU). With `fixed_z` [n_tasks, z_dim] (Ours+GT) the
     contexts are given and only R and P learn. With `encoder = "corro"` the encoder learns by
     CORRO's InfoNCE alone and R, P learn on its (detached) z."""
-    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, cfg.encoder).to(device)
+    generator, device = rt.generator, rt.device
+    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, cfg.encoder).to(rt.device)
     modules: dict = {"model": model}
     corro = cfg.encoder == "corro"
     if corro:
-        modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(device)
+        modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(rt.device)
     opt = torch.optim.Adam([p for m in modules.values() for p in m.parameters()], lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
-    state = TrainingState(state_path, config_hash, modules, {"opt": opt}, {"gen": generator})
+    state = rt.state(modules, {"opt": opt})
 
     def step_fn(step: int) -> dict[str, torch.Tensor]:
         tasks = torch.randint(0, trans.n_tasks, (cfg.batch_tasks,), generator=generator)
@@ -66,7 +59,7 @@ def pretrain_context(
         opt.step()
         return {f"{k}_loss": v.detach() for k, v in losses.items()}
 
-    train_loop("pretrain context", cfg.steps, step_fn, state, save_every, progress, writer, "context")
+    rt.loop("pretrain context", cfg.steps, step_fn, state, "context")
     model.eval()
     return model
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 
 import torch
 
@@ -11,7 +10,7 @@ from metadiffuser.config import DiffusionConfig
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.nn.temporal_unet import TemporalUnet
-from metadiffuser.resume import TrainingState, train_loop
+from metadiffuser.resume import TrainRuntime
 
 
 class EMA:
@@ -59,16 +58,11 @@ def train_diffusion(
     z_bank: torch.Tensor,
     obs_dim: int,
     act_dim: int,
-    generator: torch.Generator,
-    device: torch.device,
-    writer=None,
-    progress: bool = True,
-    state_path: Path | None = None,
-    config_hash: str = "",
-    save_every: int = 1000,
+    rt: TrainRuntime,
 ) -> tuple[TemporalUnet, GaussianDiffusion]:
     """Returns the EMA noise model. z_bank[n_tasks, n_bank, z_dim] holds contexts per train task.
-    With `state_path`, checkpoints every `save_every` steps and resumes from there."""
+    With `rt.state_path`, checkpoints every `rt.save_every` steps and resumes from there."""
+    generator, device = rt.generator, rt.device
     if not 0.0 <= cfg.beta <= 1.0:
         raise ValueError(f"context dropout beta must be in [0, 1], got {cfg.beta}")
     n_tasks, n_bank, z_dim = z_bank.shape
@@ -81,7 +75,7 @@ def train_diffusion(
     mask = first_state_mask(cfg.horizon, obs_dim, act_dim).to(device)
     weights = loss_weights(cfg.horizon, obs_dim, act_dim, cfg.action_weight).to(device)
     z_bank = z_bank.to(device)
-    state = TrainingState(state_path, config_hash, {"model": model, "ema": ema.model}, {"opt": opt}, {"gen": generator})
+    state = rt.state({"model": model, "ema": ema.model}, {"opt": opt})
 
     def step_fn(step: int) -> dict[str, torch.Tensor]:
         tasks = torch.randint(0, n_tasks, (cfg.batch_size,), generator=generator)
@@ -99,5 +93,5 @@ def train_diffusion(
                 ema.update(model)
         return {"loss": loss.detach()}
 
-    train_loop("train diffusion", cfg.steps, step_fn, state, save_every, progress, writer, "diffusion")
+    rt.loop("train diffusion", cfg.steps, step_fn, state, "diffusion")
     return ema.model, diffusion

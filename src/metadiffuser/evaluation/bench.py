@@ -82,6 +82,7 @@ def guide_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
 def training_steps_per_second(cfg, run: pipeline.RunDir, seed: int, steps: int = 30) -> float:
     """Diffusion training throughput with the run's config (fresh weights, the run's data)."""
     from metadiffuser.diffusion.train import train_diffusion
+    from metadiffuser.resume import TrainRuntime
 
     device = resolve_device(cfg.device)
     context, norms = pipeline.load_context(cfg, run, seed, device)
@@ -92,7 +93,7 @@ def training_steps_per_second(cfg, run: pipeline.RunDir, seed: int, steps: int =
     z_bank = torch.randn(len(tasks), 4, cfg.context.z_dim)
     d = dataclasses.replace(cfg.diffusion, steps=steps)
     t0 = time.perf_counter()
-    train_diffusion(d, plans, z_bank, family.obs_dim, family.act_dim, torch.Generator().manual_seed(0), device, None, False)
+    train_diffusion(d, plans, z_bank, family.obs_dim, family.act_dim, TrainRuntime(torch.Generator().manual_seed(0), device, progress=False))
     return steps / (time.perf_counter() - t0)
 
 
