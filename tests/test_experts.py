@@ -74,6 +74,16 @@ def test_choose_snapshots_picks_best_and_half_way():
     assert medium["target_return"] == pytest.approx(-175.0) and medium["step"] == 20
 
 
+def test_choose_snapshots_rescoring_replaces_a_lucky_evaluation():
+    recs = [{"step": s, "eval_return": r} for s, r in [(10, -300.0), (20, -200.0), (30, -90.0), (40, -50.0), (50, -60.0)]]
+    longer = {30: -95.0, 40: -150.0, 50: -70.0}  # step 40 was lucky at training time
+    best, medium = choose_snapshots(recs, random_return=-300.0, score=lambda r: longer[r["step"]], rerank=3)
+    assert best["step"] == 50 and best["rescored_return"] == -70.0
+    assert medium["target_return"] == pytest.approx(-185.0) and medium["step"] == 20
+    only_top = choose_snapshots(recs, random_return=-300.0, score=lambda r: longer[r["step"]], rerank=1)[0]
+    assert only_top["step"] == 40
+
+
 def test_export_and_load(trained, tmp_path):
     summary = export_expert(trained, tmp_path, log=lambda *_: None)
     assert set(summary) >= {"expert", "medium", "random_return"}
@@ -86,3 +96,13 @@ def test_export_and_load(trained, tmp_path):
     with pytest.raises(ValueError, match="features"):
         actor.act(np.zeros((2, actor.in_dim + 1)))
     assert torch.is_tensor(actor.mu.weight)
+
+
+def test_cli_export_rescores_the_best_snapshots(trained, tmp_path):
+    from metadiffuser.cli import main
+
+    assert main(["expert", "export", "--out", str(trained), "--dest", str(tmp_path), "--rerank", "2"]) == 0
+    meta = json.loads((tmp_path / "hopper-param" / "expert.json").read_text())
+    assert meta["step"] in (200, 400) and np.isfinite(meta["rescored_return"])
+    assert main(["expert", "export", "--out", str(trained), "--dest", str(tmp_path / "plain"), "--rerank", "0"]) == 0
+    assert "rescored_return" not in json.loads((tmp_path / "plain" / "hopper-param" / "expert.json").read_text())

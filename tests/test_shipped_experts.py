@@ -3,6 +3,8 @@ small, and rank expert > medium > random in return."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 pytest.importorskip("mujoco")
@@ -10,6 +12,7 @@ pytest.importorskip("mujoco")
 from metadiffuser.data.collect import rollout  # noqa: E402
 from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
 from metadiffuser.envs import get_family  # noqa: E402
+from metadiffuser.experts.sac import ExpertConfig, default_expert_config  # noqa: E402
 from metadiffuser.experts.store import ROLES, shipped_path  # noqa: E402
 
 SHIPPED = ("cheetah-vel", "cheetah-dir", "ant-dir", "hopper-param", "walker-param")  # every MuJoCo family
@@ -31,3 +34,13 @@ def test_shipped_experts_are_small_and_ordered(env):
         for name, pol in (("expert", ExpertPolicy(family.expert_action)), ("medium", ExpertPolicy(family.medium_action)), ("random", RandomPolicy(family.act_dim)))
     }
     assert ret["expert"] > ret["medium"] > ret["random"], ret
+
+
+@pytest.mark.parametrize("env", SHIPPED)
+def test_the_retrain_command_defaults_to_the_shipped_experts_settings(env):
+    """`metadiffuser expert train --env E` with no options trains what was shipped, far enough."""
+    meta = json.loads(shipped_path(env, "expert").with_suffix(".json").read_text())
+    shipped = ExpertConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["expert_config"].items()})
+    default = default_expert_config(env)
+    assert default.identity() == shipped.identity()
+    assert default.steps >= meta["step"]

@@ -202,10 +202,11 @@ def expert_main(argv: list[str]) -> int:
     pre.add_argument("--out", type=Path, default=None)
     pre.add_argument("--dest", type=Path, default=None, help="export: weights folder (default: the package's shipped weights)")
     pre.add_argument("--quiet", action="store_true")
+    pre.add_argument("--rerank", type=int, default=3, help="export: evaluate the N best snapshots again, keep the best (0: off)")
     known, rest = pre.parse_known_args(rest)
     out = known.out or Path("runs") / "experts" / known.env
     if action == "export":
-        export_expert(out, known.dest)
+        export_expert(out, known.dest, rerank=known.rerank)
         return 0
     base = default_expert_config(known.env)
     cfg = tyro.cli(ExpertConfig, default=base, args=rest, prog="metadiffuser expert train", config=(tyro.conf.FlagConversionOff,))
