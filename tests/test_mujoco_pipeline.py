@@ -58,3 +58,19 @@ def test_missing_experts_give_a_clear_error(tmp_path):
     out = tmp_path / "run"
     code = main(["collect", "--env", "hopper-param", "--preset", "quick", "--out", str(out), "--data.experts_dir", str(tmp_path / "none")])
     assert code == 2
+
+
+def test_collect_again_finds_the_data_it_wrote(tmp_path, capsys):
+    """Ant-Dir's settings hold a tuple (healthy_z_range) that the JSON index reads back as a
+    list: the comparison must still match, or every rerun and --reuse re-collects."""
+    experts = tmp_path / "experts"
+    write_standin_experts(experts, "ant-dir")
+    out = tmp_path / "run"
+    args = ["collect", "--env", "ant-dir", "--preset", "quick", "--out", str(out), "--quiet", "--data.experts_dir", str(experts)]
+    args += ["--data.episodes_per_task", "1", "--data.warm_start_episodes", "1", "--threads", "1"]
+    assert main(args) == 0
+    written = (out / "data" / "index.json").stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "match the config; skipping" in capsys.readouterr().out
+    assert (out / "data" / "index.json").stat().st_mtime_ns == written

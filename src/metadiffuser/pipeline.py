@@ -206,10 +206,16 @@ def method_name(cfg: Config) -> str:
 
 
 # --------------------------------------------------------------------------- collect
+def collection_settings(cfg: Config, family) -> dict:
+    """What a collection depends on, as it reads back from the data index (JSON: tuples become
+    lists), so comparing it with a stored index finds matching data instead of re-collecting."""
+    return json.loads(json.dumps({"family": family.describe(), "data": cfg.section("data")}))
+
+
 @_locked("collect")
 def collect(cfg: Config, run: RunDir, force: bool = False, log=print, progress: bool = True) -> None:
     family = family_of(cfg)
-    settings = {"family": family.describe(), "data": cfg.section("data")}
+    settings = collection_settings(cfg, family)
     index = read_index(run.data)
     if index is not None and index.get("settings") == settings and not force:
         log(f"[collect] datasets in {run.data} match the config; skipping")
@@ -509,8 +515,7 @@ def reuse_from(src: Path, run: RunDir, cfg: Config, log=print) -> None:
     if not src_run.config.exists():
         raise FileNotFoundError(f"--reuse {src}: no run there (no config.json)")
     index = read_index(src_run.data)
-    settings = {"family": family_of(cfg).describe(), "data": cfg.section("data")}
-    if index is not None and index.get("settings") == settings and read_index(run.data) is None:
+    if index is not None and index.get("settings") == collection_settings(cfg, family_of(cfg)) and read_index(run.data) is None:
         shutil.copytree(src_run.data, run.data, dirs_exist_ok=True)
         log(f"[reuse] datasets from {src_run.data}")
     h = cfg.section_hash(*CONTEXT_SECTIONS)
