@@ -25,12 +25,16 @@ def write_standin_experts(root, env: str) -> None:
         save_actor(shipped_path(env, role, root), actor, {"family": env, "role": role, "step": i})
 
 
+def quick_args(cmd: str, env: str, out, experts) -> list[str]:
+    """A CLI call on the tiny preset with the stand-in experts, one data episode per train task."""
+    return [cmd, "--env", env, "--preset", "quick", "--out", str(out), "--quiet", "--data.experts_dir", str(experts), "--data.episodes_per_task", "1", "--threads", "1"]
+
+
 def test_quick_pipeline_on_cheetah_vel(tmp_path):
     experts = tmp_path / "experts"
     write_standin_experts(experts, "cheetah-vel")
     out = tmp_path / "run"
-    args = ["run", "--env", "cheetah-vel", "--preset", "quick", "--out", str(out), "--quiet", "--data.experts_dir", str(experts)]
-    args += ["--data.episodes_per_task", "1", "--eval.warm_starts", "expert", "--threads", "1"]
+    args = quick_args("run", "cheetah-vel", out, experts) + ["--eval.warm_starts", "expert"]
     assert main(args) == 0
     results = json.loads((out / "results.json").read_text())
     assert len(results) == 1 and results[0]["env"] == "cheetah-vel" and np.isfinite(results[0]["mean_return"])
@@ -66,8 +70,7 @@ def test_collect_again_finds_the_data_it_wrote(tmp_path, capsys):
     experts = tmp_path / "experts"
     write_standin_experts(experts, "ant-dir")
     out = tmp_path / "run"
-    args = ["collect", "--env", "ant-dir", "--preset", "quick", "--out", str(out), "--quiet", "--data.experts_dir", str(experts)]
-    args += ["--data.episodes_per_task", "1", "--data.warm_start_episodes", "1", "--threads", "1"]
+    args = quick_args("collect", "ant-dir", out, experts) + ["--data.warm_start_episodes", "1"]
     assert main(args) == 0
     written = (out / "data" / "index.json").stat().st_mtime_ns
     capsys.readouterr()

@@ -30,11 +30,11 @@ def pretrain_context(
     contexts are given and only R and P learn. With `encoder = "corro"` the encoder learns by
     CORRO's InfoNCE alone and R, P learn on its (detached) z."""
     generator, device = rt.generator, rt.device
-    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, cfg.encoder).to(rt.device)
+    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, cfg.encoder).to(device)
     modules: dict = {"model": model}
     corro = cfg.encoder == "corro"
     if corro:
-        modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(rt.device)
+        modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(device)
     opt = torch.optim.Adam([p for m in modules.values() for p in m.parameters()], lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
     state = rt.state(modules, {"opt": opt})
