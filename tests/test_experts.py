@@ -106,3 +106,57 @@ def test_cli_export_rescores_the_best_snapshots(trained, tmp_path):
     assert meta["step"] in (200, 400) and np.isfinite(meta["rescored_return"])
     assert main(["expert", "export", "--out", str(trained), "--dest", str(tmp_path / "plain"), "--rerank", "0"]) == 0
     assert "rescored_return" not in json.loads((tmp_path / "plain" / "hopper-param" / "expert.json").read_text())
+
+
+SBX_TINY = ExpertConfig(**{**TINY.to_json(), "hidden": TINY.hidden, "backend": "sbx"})
+
+
+@pytest.fixture(scope="module")
+def trained_sbx(tmp_path_factory):
+    pytest.importorskip("sbx")
+    out = tmp_path_factory.mktemp("expert-sbx")
+    train_expert(SBX_TINY, out, log=lambda *_: None, progress=False)
+    return out
+
+
+def test_sbx_state_round_trips_and_its_actor_matches(trained_sbx):
+    from metadiffuser.envs import get_family
+    from metadiffuser.experts.sac import TaskSamplingEnv, load_train_state, make_model
+    from metadiffuser.experts.sbx_backend import state_tensors
+
+    family = get_family("hopper-param")
+    model = make_model(SBX_TINY, TaskSamplingEnv(family, 0), "cpu")
+    fresh = {k: v.clone() for k, v in state_tensors(model).items()}
+    load_train_state(trained_sbx / "train_state.safetensors", model, SBX_TINY)
+    from safetensors.torch import load_file
+
+    saved = {k: v for k, v in load_file(str(trained_sbx / "train_state.safetensors")).items() if k.startswith("sbx.")}
+    restored = state_tensors(model)
+    assert set(saved) == set(restored) == set(fresh)
+    assert all(torch.equal(saved[k], restored[k]) for k in saved)
+    assert any(not torch.equal(fresh[k], saved[k]) for k in saved)  # training changed the weights
+    assert model.num_timesteps == 400 and model.replay_buffer.pos == 0 and model.replay_buffer.full
+    actor, _ = load_actor(trained_sbx / "snapshots" / "step_00000400.safetensors", "hopper-param")
+    obs = np.random.default_rng(0).standard_normal((5, family.obs_dim + family.feature_dim)).astype(np.float32)
+    sbx_action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(actor.act(obs), sbx_action, atol=1e-5)
+
+
+def test_sbx_resume_continues(trained_sbx, tmp_path):
+    import shutil
+
+    out = tmp_path / "resumed"
+    shutil.copytree(trained_sbx, out)
+    train_expert(ExpertConfig(**{**SBX_TINY.to_json(), "hidden": TINY.hidden, "steps": 600}), out, log=lambda *_: None, progress=False)
+    assert [r["step"] for r in read_progress(out)] == [200, 400, 600]
+    with pytest.raises(ValueError, match="another config"):  # an SB3 run cannot continue an SBX one
+        train_expert(ExpertConfig(**{**TINY.to_json(), "hidden": TINY.hidden, "steps": 800}), out, log=lambda *_: None, progress=False)
+
+
+def test_configs_written_before_backends_read_as_sb3():
+    from metadiffuser.experts.sac import config_identity
+
+    old = {k: v for k, v in TINY.to_json().items() if k != "backend"}
+    assert config_identity(old) == TINY.identity() != SBX_TINY.identity()
+    with pytest.raises(ValueError, match="backend"):
+        ExpertConfig(backend="jax")

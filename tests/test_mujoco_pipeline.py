@@ -30,12 +30,19 @@ def quick_args(cmd: str, env: str, out, experts) -> list[str]:
     return [cmd, "--env", env, "--preset", "quick", "--out", str(out), "--quiet", "--data.experts_dir", str(experts), "--data.episodes_per_task", "1", "--threads", "1"]
 
 
-def test_quick_pipeline_on_cheetah_vel(tmp_path):
+@pytest.fixture(scope="module")
+def cheetah_run(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("cheetah")
     experts = tmp_path / "experts"
     write_standin_experts(experts, "cheetah-vel")
     out = tmp_path / "run"
     args = quick_args("run", "cheetah-vel", out, experts) + ["--eval.warm_starts", "expert"]
     assert main(args) == 0
+    return out
+
+
+def test_quick_pipeline_on_cheetah_vel(cheetah_run):
+    out = cheetah_run
     results = json.loads((out / "results.json").read_text())
     assert len(results) == 1 and results[0]["env"] == "cheetah-vel" and np.isfinite(results[0]["mean_return"])
     index = json.loads((out / "data" / "index.json").read_text())
@@ -44,18 +51,38 @@ def test_quick_pipeline_on_cheetah_vel(tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["context"]["h"] == 10 and cfg["diffusion"]["horizon"] == 16  # the paper's h and H for Cheetah-Vel
 
-    # figures for a MuJoCo family, and a rollout video where an offscreen GL backend exists
-    import ctypes.util
 
-    video = bool(ctypes.util.find_library("OSMesa") or ctypes.util.find_library("EGL"))
-    assert main(["visualize", "--out", str(out), "--max-tasks", "2", "--max-steps", "60", *(["--video"] if video else [])]) == 0
-    files = json.loads((out / "figures" / "figures.json").read_text())["files"]
-    assert {"plan_vs_real", "contexts", "learning_curves"} <= set(files) and "paths" not in files
-    if video:
-        import imageio.v2 as imageio
+def _figures(out) -> dict:
+    return json.loads((out / "figures" / "figures.json").read_text())["files"]
 
-        frames = imageio.mimread(out / files["video"])
-        assert len(frames) >= 25 and frames[0].shape[-1] in (3, 4) and frames[0].std() > 1
+
+def test_figures_of_a_mujoco_run_need_no_gl(cheetah_run):
+    assert main(["visualize", "--out", str(cheetah_run), "--max-tasks", "2", "--max-steps", "60"]) == 0
+    files = _figures(cheetah_run)
+    assert {"plan_vs_real", "contexts", "learning_curves"} <= set(files) and "paths" not in files and "video" not in files
+
+
+def test_video_without_a_gl_backend_is_a_one_line_error_after_the_figures(cheetah_run, monkeypatch, capsys):
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    (cheetah_run / "figures" / "figures.json").unlink(missing_ok=True)
+    capsys.readouterr()
+    assert main(["visualize", "--out", str(cheetah_run), "--max-tasks", "1", "--max-steps", "10", "--video"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "libosmesa6" in err and "MUJOCO_GL=no-such-backend" in err
+    assert {"plan_vs_real", "contexts"} <= set(_figures(cheetah_run))  # the figures were written first
+
+
+def test_rollout_video(cheetah_run):
+    from metadiffuser.visualization.video import gl_problem
+
+    problem = gl_problem()
+    if problem is not None:
+        pytest.skip(problem)
+    assert main(["visualize", "--out", str(cheetah_run), "--max-tasks", "2", "--max-steps", "60", "--video"]) == 0
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(cheetah_run / _figures(cheetah_run)["video"])
+    assert len(frames) >= 25 and frames[0].shape[-1] in (3, 4) and frames[0].std() > 1
 
 
 def test_missing_experts_give_a_clear_error(tmp_path):
@@ -65,12 +92,12 @@ def test_missing_experts_give_a_clear_error(tmp_path):
 
 
 def test_collect_again_finds_the_data_it_wrote(tmp_path, capsys):
-    """Ant-Dir's settings hold a tuple (healthy_z_range) that the JSON index reads back as a
-    list: the comparison must still match, or every rerun and --reuse re-collects."""
+    """PEARL Ant-Dir's settings hold a tuple (healthy_z_range) that the JSON index reads back as
+    a list: the comparison must still match, or every rerun and --reuse re-collects."""
     experts = tmp_path / "experts"
-    write_standin_experts(experts, "ant-dir")
+    write_standin_experts(experts, "ant-dir-pearl")
     out = tmp_path / "run"
-    args = quick_args("collect", "ant-dir", out, experts) + ["--data.warm_start_episodes", "1"]
+    args = quick_args("collect", "ant-dir-pearl", out, experts) + ["--data.warm_start_episodes", "1"]
     assert main(args) == 0
     written = (out / "data" / "index.json").stat().st_mtime_ns
     capsys.readouterr()

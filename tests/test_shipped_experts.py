@@ -11,11 +11,11 @@ pytest.importorskip("mujoco")
 
 from metadiffuser.data.collect import rollout  # noqa: E402
 from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
-from metadiffuser.envs import get_family  # noqa: E402
+from metadiffuser.envs import MUJOCO_FAMILIES, get_family  # noqa: E402
 from metadiffuser.experts.sac import ExpertConfig, default_expert_config  # noqa: E402
 from metadiffuser.experts.store import ROLES, shipped_path  # noqa: E402
 
-SHIPPED = ("cheetah-vel", "cheetah-dir", "ant-dir", "hopper-param", "walker-param")  # every MuJoCo family
+SHIPPED = MUJOCO_FAMILIES  # every MuJoCo family, the PEARL variants included
 
 
 @pytest.mark.parametrize("env", SHIPPED)

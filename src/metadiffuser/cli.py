@@ -43,6 +43,10 @@ def _parse_config(base: Config, argv: list[str], prog: str) -> Config:
     return tyro.cli(Config, default=base, args=argv, prog=prog, config=(tyro.conf.FlagConversionOff,))
 
 
+def _wants_help(argv: list[str]) -> bool:
+    return "-h" in argv or "--help" in argv
+
+
 def _default_out(cfg: Config) -> Path:
     return Path("runs") / f"{cfg.env}-{cfg.preset}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -58,13 +62,14 @@ def stage_main(stage: str, argv: list[str]) -> int:
     pre.add_argument("--config", type=Path, default=None, help="start from this config.json (or run directory) instead of a preset")
     pre.add_argument("--reuse", type=Path, default=None, help="run: copy datasets and context models from this run where the config matches")
     known, rest = pre.parse_known_args(argv)
+    if _wants_help(rest):  # before any check: help needs no run directory
+        print(pre.format_help())
+        _parse_config(_base_config(None, known.env, known.preset, known.config), ["--help"], f"metadiffuser {stage}")
     if known.out is None and stage != "run":
         print(f"metadiffuser {stage}: --out DIR (the run directory) is required", file=sys.stderr)
         return 2
     run = pipeline.RunDir(known.out) if known.out else None
     base = _base_config(run, known.env, known.preset, known.config)
-    if "--help" in rest or "-h" in rest:
-        print(__doc__)
     cfg = _parse_config(base, rest, f"metadiffuser {stage}")
     run = run or pipeline.RunDir(_default_out(cfg))
     progress = not known.quiet
@@ -125,6 +130,10 @@ def experiment_main(argv: list[str]) -> int:
     from metadiffuser.experiments.runner import run_experiment
     from metadiffuser.runtime import set_threads
 
+    usage = f"usage: metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--out DIR] [CONFIG FLAGS]\nNAME: {' '.join(EXPERIMENTS)}"
+    if _wants_help(argv) and (not argv or argv[0].startswith("-")):
+        print(usage)
+        return 0
     if not argv or argv[0].startswith("-"):
         print(f"metadiffuser experiment: name one of {', '.join(EXPERIMENTS)}", file=sys.stderr)
         return 2
@@ -135,6 +144,8 @@ def experiment_main(argv: list[str]) -> int:
     pre.add_argument("--out", type=Path, default=None, help="experiment folder (default runs/experiments/<env>-<preset>)")
     pre.add_argument("--quiet", action="store_true")
     known, rest = pre.parse_known_args(argv[1:])
+    if _wants_help(rest):
+        print(pre.format_help())
     cfg = _parse_config(make_config(known.env, known.preset), rest, f"metadiffuser experiment {exp.name}")
     set_threads(cfg.threads)
     out = known.out or Path("runs") / "experiments" / f"{cfg.env}-{cfg.preset}"
@@ -193,6 +204,9 @@ def visualize_main(argv: list[str]) -> int:
 def expert_main(argv: list[str]) -> int:
     from metadiffuser.experts.sac import ExpertConfig, default_expert_config, export_expert, train_expert
 
+    if _wants_help(argv) and argv[0] not in ("train", "export"):
+        print("usage: metadiffuser expert train|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")
+        return 0
     if not argv or argv[0] not in ("train", "export"):
         print("metadiffuser expert: choose `train` or `export`", file=sys.stderr)
         return 2
@@ -204,6 +218,10 @@ def expert_main(argv: list[str]) -> int:
     pre.add_argument("--quiet", action="store_true")
     pre.add_argument("--rerank", type=int, default=3, help="export: evaluate the N best snapshots again, keep the best (0: off)")
     known, rest = pre.parse_known_args(rest)
+    if _wants_help(rest):
+        print(pre.format_help())
+        if action == "export":
+            return 0
     out = known.out or Path("runs") / "experts" / known.env
     if action == "export":
         export_expert(out, known.dest, rerank=known.rerank)
@@ -236,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, StageBusy) as e:  # DatasetError, CheckpointError are ValueErrors
         print(f"metadiffuser {cmd}: error: {e}", file=sys.stderr)
         return 2
+    except SystemExit as e:  # argparse / tyro after --help (0) or a usage error (2)
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
     except KeyboardInterrupt:
         print(f"metadiffuser {cmd}: interrupted; finished stages and saved checkpoints are kept", file=sys.stderr)
         return 130

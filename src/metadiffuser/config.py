@@ -187,6 +187,8 @@ PAPER_SETTINGS: dict[str, FamilySettings] = {
     "walker-param": FamilySettings(h=20, horizon=32, n_steps=100, beta=0.2, omega=1.8, lam=2.0),
 }
 PAPER_SETTINGS["point-robot-square"] = PAPER_SETTINGS["point-robot"]
+for _name in ("ant-dir", "hopper-param", "walker-param"):  # the PEARL variants take the paper's settings too
+    PAPER_SETTINGS[f"{_name}-pearl"] = PAPER_SETTINGS[_name]
 # Meta-World: the paper gives no settings; ours, by analogy with its 200-step MuJoCo families
 for _name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place"):
     PAPER_SETTINGS[_name] = FamilySettings(h=10, horizon=16, n_steps=100, beta=0.2, omega=1.4, lam=1.0)

@@ -8,6 +8,10 @@ from metadiffuser.envs.base import Task, TaskFamily
 from metadiffuser.envs.point_robot import PointRobotEnv, PointRobotFamily
 
 
+# The paper's MuJoCo families (CORRO's variants) and the PEARL / rand_param_envs variants beside them.
+MUJOCO_FAMILIES = ("cheetah-vel", "cheetah-dir", "ant-dir", "hopper-param", "walker-param", "ant-dir-pearl", "hopper-param-pearl", "walker-param-pearl")
+
+
 def _mujoco(kind: str) -> TaskFamily:
     """MuJoCo families import lazily, so Point-Robot works without the `mujoco` extra."""
     from metadiffuser.envs import ant, cheetah, param
@@ -18,6 +22,9 @@ def _mujoco(kind: str) -> TaskFamily:
         "ant-dir": ant.AntDirFamily,
         "hopper-param": param.HopperParamFamily,
         "walker-param": param.WalkerParamFamily,
+        "ant-dir-pearl": ant.AntDirPearlFamily,
+        "hopper-param-pearl": param.HopperParamPearlFamily,
+        "walker-param-pearl": param.WalkerParamPearlFamily,
     }[kind]()
 
 
@@ -31,7 +38,7 @@ def _metaworld(name: str) -> TaskFamily:
 _REGISTRY: dict[str, Callable[[], TaskFamily]] = {
     "point-robot": lambda: PointRobotFamily("semicircle"),
     "point-robot-square": lambda: PointRobotFamily("square"),
-    **{name: (lambda name=name: _mujoco(name)) for name in ("cheetah-vel", "cheetah-dir", "ant-dir", "hopper-param", "walker-param")},
+    **{name: (lambda name=name: _mujoco(name)) for name in MUJOCO_FAMILIES},
     **{name: (lambda name=name: _metaworld(name)) for name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place")},
 }
 

@@ -59,6 +59,9 @@ class TaskFamily(abc.ABC):
     # Analytic-expert families calibrate their medium mixture on this many train tasks (None: all
     # of them); it shapes the data, so describe() records it and a change re-collects.
     calibration_tasks: int | None = None
+    # Which published definition a family follows where several exist (e.g. "corro" / "pearl" for
+    # Ant-Dir); describe() records it, so data collected on one variant are never reused for another.
+    variant: str | None = None
 
     @abc.abstractmethod
     def _sample_params(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -116,4 +119,4 @@ class TaskFamily(abc.ABC):
             "n_tasks": self.n_tasks,
             "n_test": self.n_test,
             "task_seed": self.task_seed,
-        } | ({"calibration_tasks": self.calibration_tasks} if self.calibration_tasks is not None else {})
+        } | ({"calibration_tasks": self.calibration_tasks} if self.calibration_tasks is not None else {}) | ({"variant": self.variant} if self.variant is not None else {})

@@ -64,6 +64,7 @@ class MujocoTaskEnv(gym.Wrapper):
     def step(self, action):
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(self.family.act_dim), -1.0, 1.0)
         obs, _, terminated, truncated, info = self.env.step(a)
+        terminated = self.family.terminated(self.unwrapped, bool(terminated))
         reward = self.family.reward(info, a, self.params)
         return self.family.observation(obs, self.unwrapped), float(reward), bool(terminated), bool(truncated), info
 
@@ -104,6 +105,10 @@ class MujocoFamily(TaskFamily):
 
     def observation(self, obs: np.ndarray, env: gym.Env) -> np.ndarray:
         return np.asarray(obs, dtype=np.float32)
+
+    def terminated(self, env: gym.Env, gym_terminated: bool) -> bool:
+        """Whether the step ended the episode (default: Gymnasium's health check, as configured)."""
+        return gym_terminated
 
     def snapshot_state(self, env: gym.Env):
         data = env.unwrapped.data

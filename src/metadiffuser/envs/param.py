@@ -1,14 +1,23 @@
-"""Hopper-Param and Walker-Param (rand_param_envs' hopper_rand_params / walker2d_rand_params).
+"""Hopper-Param and Walker-Param: CORRO's variants (the paper's) and rand_param_envs' (`-pearl`).
 
-Every element of body_mass, body_inertia and geom_friction (the floor included) is scaled by
-1.5^u and every dof_damping by 1.3^u, u ~ U(-3, 3) drawn independently; zero entries stay
-zero. A task's parameters are the exponents u. The time step is the original's 0.004 x 4 =
-0.016 (Gymnasium's assets use 0.002). 200 steps.
+Every randomised element is scaled by 1.5^u (body_mass, body_inertia, geom_friction, the floor
+included) or 1.3^u (dof_damping), u ~ U(-3, 3) drawn independently; zero entries stay zero. A
+task's parameters are the exponents u of the fields the variant randomises, in `fields` order.
+The time step is the original's 0.004 (Gymnasium's assets use 0.002). 200 steps.
 
-    r = v + 1 - 1e-3 ||a||^2   (the alive bonus is paid on every step, the last one included)
+CORRO's variants (environments/mujoco/rand_param_envs/*_rand_params.py), the paper's data:
 
-Hopper terminates unless the state is finite, |s[2:]| < 100, height > 0.7 and |angle| < 0.2;
-Walker unless 0.8 < height < 2.0 and -1 < angle < 1 (Gymnasium's v5 checks are the same).
+    hopper-param: all four fields; r = v - 1e-3 ||a||^2 (no alive bonus); never terminates;
+                  obs 12-D = qpos (x included) + qvel, unclipped; frame_skip 4 (dt 0.016)
+    walker-param: body_mass and geom_friction only; r = v + 1 - 1e-3 ||a||^2; ends when the torso
+                  height qpos[1] <= 0.5; obs 18-D = qpos + qvel, unclipped; frame_skip 5 (dt 0.02)
+
+rand_param_envs' variants (`hopper-param-pearl`, `walker-param-pearl`): all four fields,
+r = v + 1 - 1e-3 ||a||^2, dt 0.016, Gymnasium's observations (11-D / 17-D, qvel clipped) and
+terminations (Hopper: finite, |s[2:]| < 100, height > 0.7, |angle| < 0.2; Walker: 0.8 < height < 2
+and -1 < angle < 1).
+
+Walker's right foot friction is set back to the original 0.9 (Gymnasium's v5 asset makes both 1.9).
 """
 
 from __future__ import annotations
@@ -25,18 +34,20 @@ TIMESTEP = 0.004
 CTRL_COST = 1e-3
 
 
-def locomotion_reward(velocity, action) -> np.ndarray:
-    return np.asarray(velocity) + 1.0 - CTRL_COST * np.sum(np.square(action), axis=-1)
+def locomotion_reward(velocity, action, alive_bonus: float = 1.0) -> np.ndarray:
+    return np.asarray(velocity) + alive_bonus - CTRL_COST * np.sum(np.square(action), axis=-1)
 
 
 class _ParamFamily(MujocoFamily):
-    """Shared by Hopper-Param and Walker-Param; subclasses give the env and the field sizes."""
+    """Shared by the -Param families; subclasses give the env, the randomised fields and their sizes."""
 
     shapes: dict[str, tuple[int, ...]]
+    fields: tuple[str, ...] = FIELDS
+    alive_bonus = 1.0
 
     @property
     def n_params(self) -> int:
-        return int(sum(np.prod(s) for s in self.shapes.values()))
+        return int(sum(np.prod(self.shapes[f]) for f in self.fields))
 
     def _sample_params(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(-LOG_SCALE_LIMIT, LOG_SCALE_LIMIT, size=(n, self.n_params))
@@ -47,7 +58,7 @@ class _ParamFamily(MujocoFamily):
         if params.shape != (self.n_params,):
             raise ValueError(f"{self.name} task parameters must have shape ({self.n_params},), got {params.shape}")
         out, i = {}, 0
-        for f in FIELDS:
+        for f in self.fields:
             size = int(np.prod(self.shapes[f]))
             out[f] = BASES[f] ** params[i : i + size].reshape(self.shapes[f])
             i += size
@@ -61,14 +72,14 @@ class _ParamFamily(MujocoFamily):
                 raise RuntimeError(f"{self.name}: model field {f} has shape {shape}, expected {self.shapes[f]}")
 
     def snapshot_model(self, env: gym.Env) -> dict[str, np.ndarray]:
-        return {f: getattr(env.model, f).copy() for f in FIELDS}
+        return {f: getattr(env.model, f).copy() for f in self.fields}
 
     def apply_params(self, env: gym.Env, base: dict[str, np.ndarray], params: np.ndarray) -> None:
         for f, mult in self.multipliers(params).items():
             getattr(env.model, f)[:] = base[f] * mult
 
     def reward(self, info: dict, action: np.ndarray, params: np.ndarray) -> float:
-        return float(locomotion_reward(info["x_velocity"], action))
+        return float(locomotion_reward(info["x_velocity"], action, self.alive_bonus))
 
     def expert_features(self, params: np.ndarray) -> np.ndarray:
         return np.asarray(params, dtype=np.float64) / LOG_SCALE_LIMIT
@@ -79,27 +90,75 @@ class _ParamFamily(MujocoFamily):
         return float(np.mean(np.asarray(params)[1:n]))
 
 
-class HopperParamFamily(_ParamFamily):
-    """Hopper-v5 (11-D obs, 3-D action) with randomised physics; 40 tasks, 30 train / 10 test."""
+class _CorroObservation:
+    """CORRO's -Param observation: the full qpos (absolute x included) and qvel, unclipped."""
+
+    def observation(self, obs: np.ndarray, env: gym.Env) -> np.ndarray:
+        data = env.unwrapped.data
+        return np.concatenate([data.qpos, data.qvel]).astype(np.float32)
+
+
+HOPPER_SHAPES = {"body_mass": (5,), "body_inertia": (5, 3), "dof_damping": (6,), "geom_friction": (5, 3)}
+WALKER_SHAPES = {"body_mass": (8,), "body_inertia": (8, 3), "dof_damping": (9,), "geom_friction": (8, 3)}
+
+
+class HopperParamFamily(_CorroObservation, _ParamFamily):
+    """CORRO's Hopper-Param (the paper's): no alive bonus, no termination, 12-D observation."""
 
     name = "hopper-param"
+    variant = "corro"
+    gym_id = "Hopper-v5"
+    gym_kwargs = {"reset_noise_scale": 5e-3, "terminate_when_unhealthy": False}
+    obs_dim = 12
+    act_dim = 3
+    shapes = HOPPER_SHAPES
+    alive_bonus = 0.0
+
+
+class WalkerParamFamily(_CorroObservation, _ParamFamily):
+    """CORRO's Walker-Param (the paper's): mass and friction vary, frame_skip 5 (dt 0.02), ends at
+    torso height <= 0.5, 18-D observation."""
+
+    name = "walker-param"
+    variant = "corro"
+    gym_id = "Walker2d-v5"
+    gym_kwargs = {"reset_noise_scale": 5e-3, "frame_skip": 5, "terminate_when_unhealthy": False}
+    obs_dim = 18
+    act_dim = 6
+    shapes = WALKER_SHAPES
+    fields = ("body_mass", "geom_friction")
+    min_height = 0.5
+
+    def prepare_model(self, env: gym.Env) -> None:
+        super().prepare_model(env)
+        env.model.geom("foot_geom").friction[0] = 0.9
+
+    def terminated(self, env: gym.Env, gym_terminated: bool) -> bool:
+        return bool(env.unwrapped.data.qpos[1] <= self.min_height)
+
+
+class HopperParamPearlFamily(_ParamFamily):
+    """rand_param_envs' Hopper-Param on Hopper-v5 (11-D obs, 3-D action); 40 tasks, 30 / 10."""
+
+    name = "hopper-param-pearl"
+    variant = "pearl"
     gym_id = "Hopper-v5"
     gym_kwargs = {"reset_noise_scale": 5e-3}
     obs_dim = 11
     act_dim = 3
-    shapes = {"body_mass": (5,), "body_inertia": (5, 3), "dof_damping": (6,), "geom_friction": (5, 3)}
+    shapes = HOPPER_SHAPES
 
 
-class WalkerParamFamily(_ParamFamily):
-    """Walker2d-v5 (17-D obs, 6-D action) with randomised physics; the right foot's friction is
-    set back to the original 0.9 (Gymnasium's v5 asset makes both feet 1.9)."""
+class WalkerParamPearlFamily(_ParamFamily):
+    """rand_param_envs' Walker-Param on Walker2d-v5 (17-D obs, 6-D action)."""
 
-    name = "walker-param"
+    name = "walker-param-pearl"
+    variant = "pearl"
     gym_id = "Walker2d-v5"
     gym_kwargs = {"reset_noise_scale": 5e-3}
     obs_dim = 17
     act_dim = 6
-    shapes = {"body_mass": (8,), "body_inertia": (8, 3), "dof_damping": (9,), "geom_friction": (8, 3)}
+    shapes = WALKER_SHAPES
 
     def prepare_model(self, env: gym.Env) -> None:
         super().prepare_model(env)

@@ -1,4 +1,4 @@
-"""Train one ground-truth-conditioned SAC expert per family (stable-baselines3), resumably.
+"""Train one ground-truth-conditioned SAC expert per family (SBX or stable-baselines3), resumably.
 
 The paper trains a SAC expert per task; that costs far more than a 2-core machine has, so one
 policy is trained per family instead, on observation + the task's true parameters
@@ -14,6 +14,10 @@ snapshot of the same training at about half its return gives the medium data.
 
 Nothing is pickled: the training state is tensors in safetensors plus JSON, so an interrupted
 run continues from its last checkpoint (the env restarts a fresh episode there).
+
+Backends: `sbx` (JAX, `pip install sbx-rl`) runs the same SAC about twice as fast on one CPU
+core as `sb3` (bench/sac_speed.py); both share SB3's replay buffer and learn loop, and both
+export the same plain torch actor, so shipped experts load without either library.
 """
 
 from __future__ import annotations
@@ -55,28 +59,54 @@ class ExpertConfig:
     seed: int = 0
     device: str = "auto"
     threads: int = 1
+    backend: str = "sb3"  # "sbx" (JAX, faster on CPU) or "sb3"; the shipped experts record theirs
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
 
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown SAC backend {self.backend!r}; choose from {BACKENDS}")
+
     def identity(self) -> dict:
         """What a resumed run must share with the run it continues (it may train longer)."""
-        return {k: v for k, v in json.loads(json.dumps(self.to_json())).items() if k not in RESUMABLE_KEYS}
+        return config_identity(self.to_json())
 
 
 RESUMABLE_KEYS = ("steps", "eval_every", "threads", "device")
+BACKENDS = ("sb3", "sbx")
+
+
+def config_identity(d: dict) -> dict:
+    """The identity of a stored config dict; configs written before backends existed were SB3's."""
+    return {k: v for k, v in json.loads(json.dumps({"backend": "sb3", **d})).items() if k not in RESUMABLE_KEYS}
+
+
+def read_expert_config(out: Path) -> ExpertConfig:
+    d = json.loads((Path(out) / "expert_config.json").read_text())
+    return ExpertConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 # What each family's expert needs within this machine's budget (SAC ~55-65 steps/s per core).
 # The shipped experts are the best evaluated snapshots of runs this long (Ant-Dir walks only after ~600k).
-DEFAULT_STEPS = {"cheetah-vel": 400_000, "cheetah-dir": 400_000, "ant-dir": 1_000_000, "hopper-param": 300_000, "walker-param": 300_000}
+# The CORRO variants (the paper's Ant-Dir, Hopper-Param, Walker-Param) train with SBX.
+DEFAULTS: dict[str, dict] = {
+    "cheetah-vel": {"steps": 400_000},
+    "cheetah-dir": {"steps": 400_000},
+    "ant-dir": {"steps": 1_000_000, "backend": "sbx"},
+    "hopper-param": {"steps": 600_000, "backend": "sbx"},
+    "walker-param": {"steps": 1_000_000, "backend": "sbx"},
+    "ant-dir-pearl": {"steps": 1_000_000},
+    "hopper-param-pearl": {"steps": 300_000},
+    "walker-param-pearl": {"steps": 300_000},
+}
 
 
 def default_expert_config(env: str) -> ExpertConfig:
     family = get_family(env)
     if not isinstance(family, MujocoFamily):
         raise ValueError(f"{env} has an analytic expert; SAC experts are for the MuJoCo families")
-    return ExpertConfig(env=env, steps=DEFAULT_STEPS.get(env, 300_000))
+    return ExpertConfig(env=env, **DEFAULTS.get(env, {"steps": 300_000}))
 
 
 class TaskSamplingEnv(gym.Env):
@@ -129,7 +159,7 @@ def evaluate_policy(family: MujocoFamily, policy, seed: int = 777) -> float:
 
 
 # --------------------------------------------------------------------------- training state
-def save_train_state(path: Path, model, cfg: ExpertConfig) -> None:
+def _sb3_tensors(model) -> tuple[dict[str, torch.Tensor], dict]:
     tensors = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
     groups = {}
     for name, opt in (("actor_opt", model.actor.optimizer), ("critic_opt", model.critic.optimizer), ("ent_opt", model.ent_coef_optimizer)):
@@ -137,6 +167,25 @@ def save_train_state(path: Path, model, cfg: ExpertConfig) -> None:
         tensors.update(t)
         groups[name] = g
     tensors["log_ent_coef"] = model.log_ent_coef.detach()
+    return tensors, groups
+
+
+def _load_sb3_tensors(model, tensors: dict[str, torch.Tensor], groups: dict) -> None:
+    model.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("policy.")})
+    load_optimizer("actor_opt", model.actor.optimizer, tensors, groups["actor_opt"])
+    load_optimizer("critic_opt", model.critic.optimizer, tensors, groups["critic_opt"])
+    load_optimizer("ent_opt", model.ent_coef_optimizer, tensors, groups["ent_opt"])
+    with torch.no_grad():
+        model.log_ent_coef.copy_(tensors["log_ent_coef"])
+
+
+def save_train_state(path: Path, model, cfg: ExpertConfig) -> None:
+    if cfg.backend == "sbx":
+        from metadiffuser.experts.sbx_backend import state_tensors
+
+        tensors, groups = state_tensors(model), {}
+    else:
+        tensors, groups = _sb3_tensors(model)
     rb = model.replay_buffer
     n = rb.buffer_size if rb.full else rb.pos
     for f in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
@@ -156,15 +205,14 @@ def save_train_state(path: Path, model, cfg: ExpertConfig) -> None:
 
 def load_train_state(path: Path, model, cfg: ExpertConfig) -> int:
     tensors, meta = load_checkpoint(path, "sac-train-state")
-    if {k: v for k, v in meta["config"].items() if k not in RESUMABLE_KEYS} != cfg.identity():
+    if config_identity(meta["config"]) != cfg.identity():
         raise ValueError(f"{path} was written by another expert config; use another --out or the same settings")
-    model.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("policy.")})
-    groups = meta["param_groups"]
-    load_optimizer("actor_opt", model.actor.optimizer, tensors, groups["actor_opt"])
-    load_optimizer("critic_opt", model.critic.optimizer, tensors, groups["critic_opt"])
-    load_optimizer("ent_opt", model.ent_coef_optimizer, tensors, groups["ent_opt"])
-    with torch.no_grad():
-        model.log_ent_coef.copy_(tensors["log_ent_coef"])
+    if cfg.backend == "sbx":
+        from metadiffuser.experts.sbx_backend import load_state_tensors
+
+        load_state_tensors(model, tensors)
+    else:
+        _load_sb3_tensors(model, tensors, meta["param_groups"])
     rb = model.replay_buffer
     for f in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
         arr = tensors[f"replay.{f}"].numpy()
@@ -177,12 +225,43 @@ def load_train_state(path: Path, model, cfg: ExpertConfig) -> int:
 
 
 def _snapshot(model, family: MujocoFamily, cfg: ExpertConfig) -> SquashedGaussianActor:
-    return SquashedGaussianActor.from_sb3(model.actor, family.obs_dim + family.feature_dim, family.act_dim, cfg.hidden).eval()
+    dims = (family.obs_dim + family.feature_dim, family.act_dim, cfg.hidden)
+    if cfg.backend == "sbx":
+        from metadiffuser.experts.sbx_backend import actor_from_sbx
+
+        return actor_from_sbx(model, *dims).eval()
+    return SquashedGaussianActor.from_sb3(model.actor, *dims).eval()
+
+
+def make_model(cfg: ExpertConfig, env: gym.Env, device: str):
+    """A fresh SAC of the configured backend (same hyperparameters for both)."""
+    kwargs = dict(
+        learning_rate=cfg.lr,
+        buffer_size=max(cfg.steps, 1),
+        learning_starts=cfg.learning_starts,
+        batch_size=cfg.batch_size,
+        tau=cfg.tau,
+        gamma=cfg.gamma,
+        policy_kwargs={"net_arch": list(cfg.hidden)},
+        seed=cfg.seed,
+        verbose=0,
+    )
+    if cfg.backend == "sbx":
+        from metadiffuser.experts.sbx_backend import limit_threads
+
+        limit_threads(cfg.threads)
+        try:
+            from sbx import SAC
+        except ImportError as e:
+            raise ImportError("the sbx backend needs `pip install sbx-rl` (or choose --backend sb3)") from e
+        return SAC("MlpPolicy", env, **kwargs)
+    from stable_baselines3 import SAC as SB3SAC
+
+    return SB3SAC("MlpPolicy", env, device=device, **kwargs)
 
 
 def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True) -> Path:
     """Train (or resume) the family's SAC expert in `out`; returns `out`."""
-    from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm.auto import tqdm
 
@@ -192,27 +271,13 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "expert_config.json"
-    if cfg_path.exists() and {k: v for k, v in json.loads(cfg_path.read_text()).items() if k not in RESUMABLE_KEYS} != cfg.identity():
+    if cfg_path.exists() and config_identity(json.loads(cfg_path.read_text())) != cfg.identity():
         raise ValueError(f"{out} holds an expert run with another config ({cfg_path}); use another --out")
     atomic_write_text(cfg_path, json.dumps(cfg.to_json(), indent=2))
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    env = TaskSamplingEnv(family, cfg.seed)
-    model = SAC(
-        "MlpPolicy",
-        env,
-        learning_rate=cfg.lr,
-        buffer_size=max(cfg.steps, 1),
-        learning_starts=cfg.learning_starts,
-        batch_size=cfg.batch_size,
-        tau=cfg.tau,
-        gamma=cfg.gamma,
-        policy_kwargs={"net_arch": list(cfg.hidden)},
-        seed=cfg.seed,
-        device=device,
-        verbose=0,
-    )
+    model = make_model(cfg, TaskSamplingEnv(family, cfg.seed), device)
     state_path = out / "train_state.safetensors"
     start = load_train_state(state_path, model, cfg) if state_path.exists() else 0
     if start >= cfg.steps:
@@ -308,7 +373,7 @@ def export_expert(out: Path, dest: Path | None = None, target: float = 0.5, log=
     """Copy the chosen expert and medium snapshots of a training run to the shipped weights
     (the expert: the best of the `rerank` best-evaluated snapshots, evaluated again; 0: no re-scoring)."""
     out = Path(out)
-    cfg = ExpertConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads((out / "expert_config.json").read_text()).items()})
+    cfg = read_expert_config(out)
     family = get_family(cfg.env)
     random_return = evaluate_policy(family, RandomPolicy(family.act_dim))
 

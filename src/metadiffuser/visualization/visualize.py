@@ -63,17 +63,24 @@ def visualize(
         made["learning_curves"] = figures.save(figures.learning_curves(run.root / "tb"), out / "learning_curves.png")
     except FileNotFoundError as e:
         log(f"[visualize] no learning curves: {e}")
-    if video:
-        from metadiffuser.visualization.video import render_episode
-
-        made["video"] = render_episode(family, tasks[0], planner, z[:1], out / "episode", generator=gen, max_steps=max_steps)
-    summary = {"files": {k: str(Path(v).relative_to(run.root)) for k, v in made.items()}, "numbers": numbers, "seed": seed}
-    atomic_write_text(out / "figures.json", json.dumps(summary, indent=2))
-    _link_in_report(run, summary)
+    summary = _write_summary(run, made, numbers, seed)
     for k, v in made.items():
         log(f"[visualize] {k}: {v}")
     for k, v in numbers.items():
         log(f"[visualize] {k}: {v:.4g}")
+    if video:  # last, so that the figures are written even where no GL backend can render
+        from metadiffuser.visualization.video import render_episode
+
+        made["video"] = render_episode(family, tasks[0], planner, z[:1], out / "episode", generator=gen, max_steps=max_steps)
+        summary = _write_summary(run, made, numbers, seed)
+        log(f"[visualize] video: {made['video']}")
+    return summary
+
+
+def _write_summary(run: pipeline.RunDir, made: dict, numbers: dict, seed: int) -> dict:
+    summary = {"files": {k: str(Path(v).relative_to(run.root)) for k, v in made.items()}, "numbers": numbers, "seed": seed}
+    atomic_write_text(run.root / "figures" / "figures.json", json.dumps(summary, indent=2))
+    _link_in_report(run, summary)
     return summary
 
 
