@@ -7,10 +7,9 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from metadiffuser.envs import MUJOCO_FAMILIES as MUJOCO  # noqa: E402
 from metadiffuser.envs import get_family  # noqa: E402
 from metadiffuser.envs.base import Task  # noqa: E402
-
-from metadiffuser.envs import MUJOCO_FAMILIES as MUJOCO  # noqa: E402
 
 PARAM = ("hopper-param", "walker-param", "hopper-param-pearl", "walker-param-pearl")
 

@@ -7,7 +7,6 @@ from collections.abc import Callable
 from metadiffuser.envs.base import Task, TaskFamily
 from metadiffuser.envs.point_robot import PointRobotEnv, PointRobotFamily
 
-
 # The paper's MuJoCo families (CORRO's variants) and the PEARL / rand_param_envs variants beside them.
 MUJOCO_FAMILIES = ("cheetah-vel", "cheetah-dir", "ant-dir", "hopper-param", "walker-param", "ant-dir-pearl", "hopper-param-pearl", "walker-param-pearl")
 
