@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metadiffuser import pipeline
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.evaluation.rollout import infer_contexts
+from metadiffuser.loading import open_run
 
 
 def main() -> None:
@@ -24,7 +24,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--windows", type=int, default=None)
     args = ap.parse_args()
-    run, cfg, fam, model, norms = pipeline.open_run(args.run, args.seed)
+    run, cfg, fam, model, norms = open_run(args.run, args.seed)
     n_win = cfg.eval.context_windows if args.windows is None else args.windows
     g = torch.Generator().manual_seed(0)
 

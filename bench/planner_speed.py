@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metadiffuser import pipeline
+from metadiffuser.loading import load_agent
 from metadiffuser.planning.planner import Planner
+from metadiffuser.runs import RunDir, family_of, load_config
 
 
 def time_planner(planner: Planner, n_envs: int, obs_dim: int, z_dim: int, steps: int) -> float:
@@ -37,11 +38,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--episodes-per-task", type=int, default=1)
     args = ap.parse_args()
-    run = pipeline.RunDir(args.run)
-    cfg = pipeline.load_config(run)
-    fam = pipeline.family_of(cfg)
+    run = RunDir(args.run)
+    cfg = load_config(run)
+    fam = family_of(cfg)
     n_envs = len(fam.test_tasks()) * args.episodes_per_task
-    base = pipeline.load_planner(cfg, run, args.seed, torch.device("cpu"))
+    base = load_agent(cfg, run, args.seed, torch.device("cpu")).planner
     rows = []
     for solver, steps in (("ddpm", None), ("ddim", 10)):
         pc = dataclasses.replace(cfg.planner, solver=solver, sample_steps=steps)

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metadiffuser import pipeline
 from metadiffuser.context.window_reward import WindowReturnModel
 from metadiffuser.data.prepare import Ragged, normalize_transitions
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.data.windows import context_windows
 from metadiffuser.evaluation.rollout import infer_contexts
+from metadiffuser.loading import open_run
 
 
 def windows_with_returns(datasets, norms, H, o, a):
@@ -41,7 +41,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=None)
     args = ap.parse_args()
-    run, cfg, fam, ctx, norms = pipeline.open_run(args.run, args.seed)
+    run, cfg, fam, ctx, norms = open_run(args.run, args.seed)
     o, a, H = fam.obs_dim, fam.act_dim, cfg.diffusion.horizon
     g = torch.Generator().manual_seed(args.seed)
     quals = ("expert", "medium", "random")

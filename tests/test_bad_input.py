@@ -13,12 +13,13 @@ import torch
 
 from metadiffuser.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from metadiffuser.cli import main
-from metadiffuser.config import config_from_json, make_config
+from metadiffuser.config import config_from_json
 from metadiffuser.data.collect import rollout
 from metadiffuser.data.episodes import DatasetError, Episode, TaskDataset
 from metadiffuser.data.policies import ExpertPolicy, RandomPolicy
 from metadiffuser.data.storage import dataset_id, import_minari, load_task_dataset, read_index, save_collection
 from metadiffuser.envs import get_family
+from metadiffuser.presets import make_config
 from metadiffuser.resume import TrainRuntime
 
 FAM = get_family("point-robot")
@@ -151,9 +152,8 @@ def test_config_problems_are_named():
 
 
 def test_cli_flag_typo_exits_with_usage_error(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["collect", "--out", str(tmp_path / "r"), "--preset", "quick", "--planner.lamda", "1"])
-    assert e.value.code == 2 and "lamda" in capsys.readouterr().err
+    assert main(["collect", "--out", str(tmp_path / "r"), "--preset", "quick", "--planner.lamda", "1"]) == 2
+    assert "lamda" in capsys.readouterr().err and not (tmp_path / "r").exists()
 
 
 def test_checkpoint_problems_are_named(tmp_path):
@@ -214,11 +214,12 @@ def test_checkpoint_of_another_config_names_the_fields(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["--preset", "quick", "--out", str(out), "--quiet", "--context.steps", "5", "--diffusion.steps", "5", "--eval.warm_starts", "expert"]
     assert main(["run", *args]) == 0
-    from metadiffuser import pipeline
+    from metadiffuser.loading import load_agent
+    from metadiffuser.runs import RunDir, load_config
 
-    cfg = pipeline.load_config(pipeline.RunDir(out))
+    cfg = load_config(RunDir(out))
     import dataclasses
 
     other = dataclasses.replace(cfg, diffusion=dataclasses.replace(cfg.diffusion, horizon=8, beta=0.1))
     with pytest.raises(CheckpointError, match=r"differs in diffusion\.beta: checkpoint 0\.3, config 0\.1; diffusion\.horizon: checkpoint 4, config 8"):
-        pipeline.load_planner(other, pipeline.RunDir(out), 0, torch.device("cpu"))
+        load_agent(other, RunDir(out), 0, torch.device("cpu"))

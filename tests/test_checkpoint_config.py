@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from metadiffuser.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from metadiffuser.config import config_from_json, make_config
+from metadiffuser.config import config_from_json
+from metadiffuser.presets import make_config
 
 
 def test_checkpoint_roundtrip_and_refusals(tmp_path):
@@ -41,9 +42,9 @@ def test_config_json_roundtrip_and_unknown_keys():
 def test_every_family_preset_builds_a_working_planner_network(preset):
     """Each env x preset gives a U-Net whose horizon fits its levels, and the paper's per-env knobs."""
     pytest.importorskip("mujoco")
-    from metadiffuser.config import PAPER_SETTINGS
     from metadiffuser.diffusion.train import build_unet
     from metadiffuser.envs import available_families, get_family
+    from metadiffuser.presets import PAPER_SETTINGS
 
     for env in available_families():
         cfg = make_config(env, preset)

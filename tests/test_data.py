@@ -131,16 +131,17 @@ def test_parallel_collection_gives_the_same_datasets(tmp_path):
     import dataclasses
 
     from metadiffuser import pipeline
-    from metadiffuser.config import make_config
     from metadiffuser.data.storage import load_datasets
+    from metadiffuser.presets import make_config
+    from metadiffuser.runs import RunDir, family_of
 
     cfg = make_config("point-robot", "quick")
     runs = {}
     for w in (1, 2):
-        run = pipeline.RunDir(tmp_path / f"w{w}")
+        run = RunDir(tmp_path / f"w{w}")
         pipeline.collect(dataclasses.replace(cfg, workers=w), run, progress=False, log=lambda *a: None)
         runs[w] = run
-    family = pipeline.family_of(cfg)
+    family = family_of(cfg)
     for q in ("expert", "random"):
         a = load_datasets(runs[1].data, family, family.train_tasks(), q)
         b = load_datasets(runs[2].data, family, family.train_tasks(), q)

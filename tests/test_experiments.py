@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from metadiffuser.cli import main
-from metadiffuser.config import make_config, with_overrides
+from metadiffuser.config import with_overrides
 from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment
 from metadiffuser.experiments.paper_tables import PAPER, paper_fraction
+from metadiffuser.presets import make_config
 
 FAST = ["--preset", "quick", "--quiet", "--threads", "1", "--eval.warm_starts", "expert", "--eval.episodes_per_task", "1"]
 
@@ -59,15 +60,16 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     assert "| Ours+GT |" in (out / "representation.md").read_text()
     import torch
 
-    from metadiffuser import pipeline
     from metadiffuser.data.storage import load_datasets
+    from metadiffuser.loading import load_agent
+    from metadiffuser.runs import RunDir, family_of, load_config
 
-    run = pipeline.RunDir(out / "ours-gt")
-    cfg = pipeline.load_config(run)
-    family = pipeline.family_of(cfg)
-    planner = pipeline.load_planner(cfg, run, 0, torch.device("cpu"))
+    run = RunDir(out / "ours-gt")
+    cfg = load_config(run)
+    family = family_of(cfg)
+    agent = load_agent(cfg, run, 0, torch.device("cpu"))
     warm = load_datasets(run.data, family, family.test_tasks(), "random")
-    z = pipeline.test_contexts(cfg, family, planner, warm, torch.Generator())
+    z = agent.contexts(warm, torch.Generator())
     goals = torch.from_numpy(np.stack([t.params for t in family.test_tasks()]).astype(np.float32))
     assert torch.equal(z[:, :2], goals) and z[:, 2:].abs().sum() == 0
     assert "| Ours+CORRO |" in (out / "representation.md").read_text()
@@ -75,7 +77,7 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     assert main(["experiment", "warm-start", "--out", str(out), *FAST]) == 0
     ws = (out / "warm-start.md").read_text()
     assert "| Prompt-DT expert |" in ws and "| MetaDiffuser expert |" in ws and "random |" not in ws
-    assert pipeline.load_config(pipeline.RunDir(out / "ours-corro")).context.encoder == "corro"
+    assert load_config(RunDir(out / "ours-corro")).context.encoder == "corro"
 
 
 def test_prompt_dt_run_serves_main_and_warm_start(tmp_path, capsys):

@@ -13,7 +13,8 @@ pytest.importorskip("mujoco")
 pytest.importorskip("stable_baselines3")
 
 from metadiffuser.experts.actor import load_actor  # noqa: E402
-from metadiffuser.experts.sac import ExpertConfig, choose_snapshots, export_expert, read_progress, train_expert  # noqa: E402
+from metadiffuser.experts.export import choose_snapshots, export_expert, read_progress  # noqa: E402
+from metadiffuser.experts.sac import ExpertConfig, train_expert  # noqa: E402
 from metadiffuser.experts.store import load_shipped_actor  # noqa: E402
 
 TINY = ExpertConfig(env="hopper-param", steps=400, hidden=(16, 16), batch_size=32, learning_starts=100, eval_every=200, device="cpu", threads=1)
@@ -41,15 +42,21 @@ def test_plain_actor_matches_sb3(trained):
     from stable_baselines3 import SAC
 
     from metadiffuser.envs import get_family
-    from metadiffuser.experts.sac import TaskSamplingEnv, load_train_state
+    from metadiffuser.experts.sac import TaskSamplingEnv
+    from metadiffuser.experts.train_state import load_train_state
 
     family = get_family("hopper-param")
     model = SAC("MlpPolicy", TaskSamplingEnv(family, 0), buffer_size=400, policy_kwargs={"net_arch": [16, 16]}, device="cpu", batch_size=32)
     load_train_state(trained / "train_state.safetensors", model, TINY)
-    actor, _ = load_actor(trained / "snapshots" / "step_00000400.safetensors", "hopper-param")
+    assert_actor_matches(model, trained / "snapshots" / "step_00000400.safetensors", family)
+
+
+def assert_actor_matches(model, snapshot, family) -> None:
+    """The exported plain actor acts as the training library's deterministic policy."""
+    actor, _ = load_actor(snapshot, family.name)
     obs = np.random.default_rng(0).standard_normal((5, family.obs_dim + family.feature_dim)).astype(np.float32)
-    sb3, _ = model.predict(obs, deterministic=True)
-    np.testing.assert_allclose(actor.act(obs), sb3, atol=1e-5)
+    library_action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(actor.act(obs), library_action, atol=1e-5)
 
 
 def test_resume_continues_from_the_checkpoint(trained, tmp_path):
@@ -121,8 +128,9 @@ def trained_sbx(tmp_path_factory):
 
 def test_sbx_state_round_trips_and_its_actor_matches(trained_sbx):
     from metadiffuser.envs import get_family
-    from metadiffuser.experts.sac import TaskSamplingEnv, load_train_state, make_model
+    from metadiffuser.experts.sac import TaskSamplingEnv, make_model
     from metadiffuser.experts.sbx_backend import state_tensors
+    from metadiffuser.experts.train_state import load_train_state
 
     family = get_family("hopper-param")
     model = make_model(SBX_TINY, TaskSamplingEnv(family, 0), "cpu")
@@ -136,10 +144,7 @@ def test_sbx_state_round_trips_and_its_actor_matches(trained_sbx):
     assert all(torch.equal(saved[k], restored[k]) for k in saved)
     assert any(not torch.equal(fresh[k], saved[k]) for k in saved)  # training changed the weights
     assert model.num_timesteps == 400 and model.replay_buffer.pos == 0 and model.replay_buffer.full
-    actor, _ = load_actor(trained_sbx / "snapshots" / "step_00000400.safetensors", "hopper-param")
-    obs = np.random.default_rng(0).standard_normal((5, family.obs_dim + family.feature_dim)).astype(np.float32)
-    sbx_action, _ = model.predict(obs, deterministic=True)
-    np.testing.assert_allclose(actor.act(obs), sbx_action, atol=1e-5)
+    assert_actor_matches(model, trained_sbx / "snapshots" / "step_00000400.safetensors", family)
 
 
 def test_sbx_resume_continues(trained_sbx, tmp_path):
@@ -160,3 +165,25 @@ def test_configs_written_before_backends_read_as_sb3():
     assert config_identity(old) == TINY.identity() != SBX_TINY.identity()
     with pytest.raises(ValueError, match="backend"):
         ExpertConfig(backend="jax")
+
+
+def test_healthy_shaping_ends_training_episodes_on_a_fall_and_pays_for_health():
+    from metadiffuser.envs import get_family
+    from metadiffuser.experts.sac import TaskSamplingEnv
+
+    family = get_family("hopper-param")  # CORRO's: never terminates, no alive bonus
+    plain, shaped = TaskSamplingEnv(family, 0), TaskSamplingEnv(family, 0, "healthy")
+    for env in (plain, shaped):
+        env.reset()
+    rng = np.random.default_rng(0)
+    for t in range(200):
+        a = rng.uniform(-1, 1, family.act_dim)
+        _, r0, term0, _, _ = plain.step(a)
+        _, r1, term1, _, _ = shaped.step(a)
+        healthy = shaped.env.unwrapped.is_healthy
+        assert not term0 and r1 == pytest.approx(r0 + float(healthy)) and term1 == (not healthy)
+        if term1:
+            break
+    assert term1 and t < 199  # random actions topple it, and the shaped episode ends there
+    with pytest.raises(ValueError, match="train_shaping"):
+        ExpertConfig(train_shaping="alive")

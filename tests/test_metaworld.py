@@ -6,12 +6,12 @@ import pytest
 
 pytest.importorskip("metaworld")
 
-from metadiffuser.config import make_config  # noqa: E402
 from metadiffuser.data.collect import collect_task  # noqa: E402
 from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
 from metadiffuser.envs import get_family  # noqa: E402
 from metadiffuser.envs.metaworld import GOAL_SLOT, _benchmark  # noqa: E402
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes  # noqa: E402
+from metadiffuser.presets import make_config  # noqa: E402
 
 NAMES = ["metaworld-reach", "metaworld-push", "metaworld-pick-place"]
 

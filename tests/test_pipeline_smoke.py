@@ -1,7 +1,6 @@
 """The whole pipeline through the CLI with `--preset quick`."""
 
 import json
-import time
 
 import torch
 
@@ -11,9 +10,7 @@ from metadiffuser.evaluation.report import RECORD_KEYS
 
 def test_quick_pipeline_end_to_end(tmp_path, capsys):
     out = tmp_path / "run"
-    t0 = time.time()
-    assert main(["run", "--preset", "quick", "--out", str(out), "--quiet"]) == 0
-    assert time.time() - t0 < 120
+    assert main(["run", "--preset", "quick", "--out", str(out), "--quiet"]) == 0  # how long it takes: bench/, not a test
     for f in ("config.json", "results.json", "report.md", "results.csv", "seed_0/context.safetensors", "seed_0/diffusion.safetensors", "seed_0/diffusion.json", "data/index.json"):
         assert (out / f).exists(), f
     assert any((out / "tb").rglob("events.out.tfevents*"))

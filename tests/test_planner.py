@@ -99,7 +99,7 @@ def test_replanning_policy_feeds_back_the_executed_plan():
 def test_bench_settings_parse_and_table():
     import pytest
 
-    from metadiffuser.evaluation.bench import bench_table, parse_setting
+    from metadiffuser.commands.bench import bench_table, parse_setting
 
     assert parse_setting("ddpm") == {"solver": "ddpm", "sample_steps": None, "replan_from": 0.0}
     assert parse_setting("dpm++2m:5:warm0.5") == {"solver": "dpm++2m", "sample_steps": 5, "replan_from": 0.5}
@@ -118,8 +118,8 @@ def test_cvae_planner_learns_plans_and_keeps_the_state():
     import dataclasses
 
     from metadiffuser.baselines.cvae import CVAEPlanner, PlanCVAE, train_cvae
-    from metadiffuser.config import make_config
     from metadiffuser.data.prepare import Ragged
+    from metadiffuser.presets import make_config
 
     torch.manual_seed(0)
     rng = np.random.default_rng(0)

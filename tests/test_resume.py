@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from metadiffuser.checkpoint import CheckpointError
-from metadiffuser.config import make_config
 from metadiffuser.context.pretrain import pretrain_context
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.diffusion.train import train_diffusion
+from metadiffuser.presets import make_config
 from metadiffuser.resume import TrainRuntime
 
 OBS, ACT = 3, 2

@@ -35,11 +35,10 @@ def test_visualize_writes_valid_images_and_links_them(quick_run):
 def test_figures_have_the_expected_panels(quick_run):
     import torch
 
-    from metadiffuser import pipeline
+    from metadiffuser.commands.visualize import _planner_and_z
     from metadiffuser.data.storage import load_datasets
     from metadiffuser.visualization import figures
     from metadiffuser.visualization.recording import record_episodes
-    from metadiffuser.visualization.visualize import _planner_and_z
 
     run, cfg, family, planner, z, gen = _planner_and_z(quick_run, 0)
     tasks = family.test_tasks()[:3]
@@ -55,4 +54,4 @@ def test_figures_have_the_expected_panels(quick_run):
     assert len(fig.axes) == 6 and set(gaps) == {"x", "y"} and all(v >= 0 for v in gaps.values())
     warm = {q: load_datasets(run.data, family, tasks, q) for q in ("expert", "random")}
     assert len(figures.context_pca(family, planner, warm, 4, 5, torch.Generator()).axes) == 2 + 1  # + colour bar
-    assert len(figures.learning_curves(pipeline.RunDir(quick_run).root / "tb").axes) >= 2
+    assert len(figures.learning_curves(quick_run / "tb").axes) >= 2

@@ -25,17 +25,20 @@ from pathlib import Path
 import tyro
 
 from metadiffuser import pipeline
-from metadiffuser.config import PRESETS, Config, make_config
+from metadiffuser.config import PRESETS, RUNTIME_KEYS, Config
+from metadiffuser.methods.registry import agent_of
+from metadiffuser.presets import make_config
 from metadiffuser.resume import StageBusy
+from metadiffuser.runs import RunDir, check_data, load_config, save_config
 
 STAGES = ("run", "collect", "pretrain", "train", "evaluate")
 
 
-def _base_config(run: pipeline.RunDir | None, env: str | None, preset: str | None, config: Path | None) -> Config:
+def _base_config(run: RunDir | None, env: str | None, preset: str | None, config: Path | None) -> Config:
     if config is not None:
-        return pipeline.load_config(pipeline.RunDir(config.parent if config.suffix == ".json" else config))
+        return load_config(RunDir(config.parent if config.suffix == ".json" else config))
     if run is not None and run.config.exists() and env is None and preset is None:
-        return pipeline.load_config(run)
+        return load_config(run)
     return make_config(env or "point-robot", preset or "cpu")
 
 
@@ -68,10 +71,10 @@ def stage_main(stage: str, argv: list[str]) -> int:
     if known.out is None and stage != "run":
         print(f"metadiffuser {stage}: --out DIR (the run directory) is required", file=sys.stderr)
         return 2
-    run = pipeline.RunDir(known.out) if known.out else None
+    run = RunDir(known.out) if known.out else None
     base = _base_config(run, known.env, known.preset, known.config)
     cfg = _parse_config(base, rest, f"metadiffuser {stage}")
-    run = run or pipeline.RunDir(_default_out(cfg))
+    run = run or RunDir(_default_out(cfg))
     progress = not known.quiet
     if stage == "run":
         records = pipeline.run_all(cfg, run.root, force=known.force, progress=progress, reuse=known.reuse)
@@ -82,22 +85,20 @@ def stage_main(stage: str, argv: list[str]) -> int:
 
     set_threads(cfg.threads)
     if stage == "collect":
-        pipeline.save_config(run, cfg, force=known.force)
+        save_config(run, cfg, force=known.force)
         pipeline.collect(cfg, run, force=known.force, progress=progress)
     elif stage in ("pretrain", "train"):
-        pipeline.check_data(run)
-        pipeline.save_config(run, cfg, force=known.force)
-        fn = pipeline.pretrain if stage == "pretrain" else pipeline.train
-        if cfg.agent == "prompt-dt":
-            if stage == "pretrain":
-                print("metadiffuser pretrain: Prompt-DT has no context model to pretrain; `train` trains it")
-                return 0
-            fn = pipeline.train_prompt_dt_stage
+        check_data(run)
+        save_config(run, cfg, force=known.force)
+        fn = agent_of(cfg).stage(stage)
+        if fn is None:
+            print(f"metadiffuser {stage}: the {cfg.agent} agent has no {stage} stage; `train` trains it")
+            return 0
         for seed in cfg.seeds:
             fn(cfg, run, seed, force=known.force, progress=progress)
     elif stage == "evaluate":
-        stored = pipeline.load_config(run).to_json() if run.config.exists() else None
-        if not known.tag and stored is not None and any(stored[k] != v for k, v in cfg.to_json().items() if k not in pipeline.RUNTIME_KEYS):
+        stored = load_config(run).to_json() if run.config.exists() else None
+        if not known.tag and stored is not None and any(stored[k] != v for k, v in cfg.to_json().items() if k not in RUNTIME_KEYS):
             print("metadiffuser evaluate: these settings differ from the run's config.json; give --tag NAME so results.json is kept", file=sys.stderr)
             return 2
         records = pipeline.evaluate(cfg, run, tag=known.tag, progress=progress)
@@ -115,7 +116,7 @@ def report_main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     records = []
     for r in args.runs:
-        path = r if r.suffix == ".json" else pipeline.RunDir(r).results(args.tag)[0]
+        path = r if r.suffix == ".json" else RunDir(r).results(args.tag)[0]
         for rec in read_results(path):
             rec.setdefault("run", str(r))
             records.append(rec)
@@ -155,7 +156,7 @@ def experiment_main(argv: list[str]) -> int:
 
 
 def bench_main(argv: list[str]) -> int:
-    from metadiffuser.evaluation.bench import bench_table, run_bench, training_steps_per_second, write_bench
+    from metadiffuser.commands.bench import bench_table, run_bench, training_steps_per_second, write_bench
     from metadiffuser.runtime import set_threads
 
     p = argparse.ArgumentParser(prog="metadiffuser bench", description="planning latency and return per solver setting of a trained run")
@@ -176,8 +177,8 @@ def bench_main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     set_threads(args.threads)
     rows = run_bench(args.out, args.settings, args.seed, args.warm_start, args.episodes)
-    cfg = pipeline.load_config(pipeline.RunDir(args.out))
-    tps = training_steps_per_second(cfg, pipeline.RunDir(args.out), args.seed, args.train_steps) if args.train_steps > 0 else float("nan")
+    cfg = load_config(RunDir(args.out))
+    tps = training_steps_per_second(cfg, RunDir(args.out), args.seed, args.train_steps) if args.train_steps > 0 else float("nan")
     extra = {"base": args.base or args.settings[0], "train_steps_per_s": tps, "warm_start": args.warm_start, "seed": args.seed,
              "episodes": args.episodes or cfg.eval.episodes_per_task}
     path = write_bench(args.out, rows, extra, args.tag)
@@ -187,7 +188,7 @@ def bench_main(argv: list[str]) -> int:
 
 
 def visualize_main(argv: list[str]) -> int:
-    from metadiffuser.visualization.visualize import visualize
+    from metadiffuser.commands.visualize import visualize
 
     p = argparse.ArgumentParser(prog="metadiffuser visualize", description="figures (and a video) of a trained run")
     p.add_argument("--out", type=Path, required=True, help="the run directory")
@@ -202,7 +203,8 @@ def visualize_main(argv: list[str]) -> int:
 
 
 def expert_main(argv: list[str]) -> int:
-    from metadiffuser.experts.sac import ExpertConfig, default_expert_config, export_expert, train_expert
+    from metadiffuser.experts.export import export_expert
+    from metadiffuser.experts.sac import ExpertConfig, default_expert_config, train_expert
 
     if _wants_help(argv) and argv[0] not in ("train", "export"):
         print("usage: metadiffuser expert train|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")

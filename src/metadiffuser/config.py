@@ -1,8 +1,7 @@
-"""Typed, frozen configuration of every stage, and the named presets.
+"""Typed, frozen configuration of every stage: the schema, and what the schema knows of itself.
 
-Presets: `quick` (tiny, for tests), `cpu` (real results on a 2-core machine) and `paper`
-(appendix H settings, for a GPU). `make_config(env, preset)` builds the defaults; the CLI
-lets any field be overridden on top (e.g. `--planner.lam 0.5`).
+The named presets (`quick`, `cpu`, `paper`) are data in `metadiffuser.presets`
+(`make_config(env, preset)`); the CLI lets any field be overridden on top (`--planner.lam 0.5`).
 """
 
 from __future__ import annotations
@@ -11,10 +10,14 @@ import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
-PRESETS = ("quick", "cpu", "paper")
+PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
+
+# Top-level fields that may change between invocations of one run (they never change results'
+# identity: a run directory's config guard and the experiment runner's eval-only arms ignore them).
+RUNTIME_KEYS = ("seeds", "threads", "workers", "device", "save_every")
 
 # Fields added after runs already existed, with the value that means "as before": at that value
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
@@ -161,122 +164,6 @@ class Config:
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _replace(cfg, **kw):
-    return dataclasses.replace(cfg, **kw)
-
-
-@dataclass(frozen=True)
-class FamilySettings:
-    """The per-environment choices of the paper (appendix H and the ablation tables' settings
-    that give its headline numbers): h, H, K, beta, omega, lambda."""
-
-    h: int
-    horizon: int
-    n_steps: int
-    beta: float
-    omega: float
-    lam: float
-
-
-PAPER_SETTINGS: dict[str, FamilySettings] = {
-    "point-robot": FamilySettings(h=4, horizon=4, n_steps=100, beta=0.3, omega=1.2, lam=0.5),
-    "cheetah-vel": FamilySettings(h=10, horizon=16, n_steps=100, beta=0.3, omega=1.6, lam=1.0),
-    "cheetah-dir": FamilySettings(h=10, horizon=16, n_steps=100, beta=0.0, omega=2.0, lam=0.5),
-    "ant-dir": FamilySettings(h=10, horizon=32, n_steps=100, beta=0.2, omega=1.4, lam=1.0),
-    "hopper-param": FamilySettings(h=20, horizon=32, n_steps=50, beta=0.1, omega=2.0, lam=2.0),
-    "walker-param": FamilySettings(h=20, horizon=32, n_steps=100, beta=0.2, omega=1.8, lam=2.0),
-}
-PAPER_SETTINGS["point-robot-square"] = PAPER_SETTINGS["point-robot"]
-for _name in ("ant-dir", "hopper-param", "walker-param"):  # the PEARL variants take the paper's settings too
-    PAPER_SETTINGS[f"{_name}-pearl"] = PAPER_SETTINGS[_name]
-# Meta-World: the paper gives no settings; ours, by analogy with its 200-step MuJoCo families
-for _name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place"):
-    PAPER_SETTINGS[_name] = FamilySettings(h=10, horizon=16, n_steps=100, beta=0.2, omega=1.4, lam=1.0)
-
-
-def _apply_family(cfg: Config, fs: FamilySettings, n_steps: int | None = None) -> Config:
-    return _replace(
-        cfg,
-        context=_replace(cfg.context, h=fs.h),
-        diffusion=_replace(cfg.diffusion, horizon=fs.horizon, beta=fs.beta, n_steps=n_steps or fs.n_steps),
-        planner=_replace(cfg.planner, omega=fs.omega, lam=fs.lam),
-    )
-
-
-def _mujoco_cpu(cfg: Config, n_train_tasks: int) -> Config:
-    """MuJoCo families on 2 CPU cores: 200-step episodes and 16-32-step plans need a deeper
-    U-Net (three levels) and more steps than Point-Robot, and fewer episodes per task (20; 100
-    for Cheetah-Dir's two tasks); about an hour per seed here (collect ~5 min, pretrain ~5,
-    train ~35, evaluate ~5-15)."""
-    return _replace(
-        cfg,
-        data=_replace(cfg.data, episodes_per_task=20 if n_train_tasks >= 10 else 100, warm_start_episodes=5, expert_noise=0.1),
-        context=_replace(cfg.context, steps=6000, max_windows=32, targets_per_task=32),
-        diffusion=_replace(cfg.diffusion, dim=32, dim_mults=(1, 2, 4), batch_size=64, steps=30_000, lr=5e-4, ema_start=1000, z_windows=16),
-        eval=_replace(cfg.eval, episodes_per_task=3, context_windows=64),
-    )
-
-
-def _metaworld_cpu(cfg: Config) -> Config:
-    """Meta-World ML1 on 2 CPU cores: 500-step episodes of a 39-D robot, 50 train goals. Few
-    episodes per goal (4 per quality; the scripted expert with 0.1 action noise), 2 test
-    episodes per goal, half the MuJoCo preset's training steps (the 39-D robot's plans cost
-    ~1.6x a Cheetah's per step); collect ~7 CPU-minutes, train ~30, evaluate ~5 per quality."""
-    mj = _mujoco_cpu(cfg, n_train_tasks=50)
-    return _replace(
-        mj,
-        data=_replace(mj.data, episodes_per_task=4, warm_start_episodes=2, expert_noise=0.1),
-        context=_replace(mj.context, steps=4000),
-        diffusion=_replace(mj.diffusion, steps=15_000),
-        eval=_replace(mj.eval, episodes_per_task=2, context_windows=64),
-    )
-
-
-def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
-    """The defaults of `preset` for `env`."""
-    from metadiffuser.envs import get_family
-
-    family = get_family(env)  # fail early on an unknown env name
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
-    mujoco = getattr(family, "learned_experts", False)
-    long = family.episode_length >= 200  # the MuJoCo and Meta-World families
-    fs = PAPER_SETTINGS.get(env)
-    cfg = Config(env=env, preset=preset)
-    if preset == "quick":
-        cfg = _replace(
-            cfg,
-            data=_replace(cfg.data, episodes_per_task=4 if not long else (1 if len(family.train_tasks()) > 40 else 2), warm_start_episodes=2 if not long else 1),
-            context=_replace(cfg.context, steps=60, batch_tasks=16, enc_hidden=32, model_hidden=32, max_windows=4),
-            diffusion=_replace(cfg.diffusion, steps=60, batch_size=32, dim=8, n_steps=5, z_bank=4, ema_start=10, ema_every=5),
-            planner=_replace(cfg.planner, n_candidates=2, t_stopgrad=1),
-            eval=_replace(cfg.eval, episodes_per_task=1, context_windows=4),
-            prompt_dt=_replace(cfg.prompt_dt, embed_dim=16, n_layer=1, steps=20, batch_size=8, warmup_steps=5),
-        )
-        if long and fs is not None:  # the family's h and H at tiny width, so shapes are exercised
-            cfg = _replace(cfg, context=_replace(cfg.context, h=fs.h), diffusion=_replace(cfg.diffusion, horizon=fs.horizon, dim_mults=(1, 2, 4)))
-    elif preset == "cpu":
-        if env.startswith("metaworld-"):
-            cfg = _apply_family(_metaworld_cpu(cfg), fs, n_steps=20)
-        elif mujoco:
-            cfg = _mujoco_cpu(cfg, len(family.train_tasks()))
-            if fs is not None:
-                cfg = _apply_family(cfg, fs, n_steps=20)
-    elif preset == "paper":
-        cfg = _replace(
-            cfg,
-            data=_replace(cfg.data, episodes_per_task=200 if not mujoco else 50),
-            context=_replace(cfg.context, steps=100_000, batch_tasks=64, lr=2e-4, model_hidden=256),
-            diffusion=_replace(cfg.diffusion, steps=1_000_000, batch_size=32, lr=2e-4, dim_mults=(1, 2, 4), ema_start=2000),
-            planner=_replace(cfg.planner, n_candidates=64),
-            eval=_replace(cfg.eval, episodes_per_task=5),
-            prompt_dt=_replace(cfg.prompt_dt, embed_dim=128, steps=100_000, lr=1e-4, warmup_steps=10_000),
-        )
-        if fs is not None:
-            cfg = _apply_family(cfg, fs)
-    return cfg
-
-
 def config_from_json(d: dict) -> Config:
     """Rebuild a Config from `config.json`, rejecting unknown keys with their names."""
 
@@ -316,8 +203,9 @@ def with_overrides(cfg: Config, overrides: dict) -> Config:
                 raise ValueError(f"unknown config key {key!r}")
             cfg = dataclasses.replace(cfg, **{section: value})
             continue
-        sub = getattr(cfg, section, None)
-        if sub is None or not dataclasses.is_dataclass(sub) or name not in {f.name for f in dataclasses.fields(sub)}:
+        sub: Any = getattr(cfg, section, None)
+        if sub is None or not dataclasses.is_dataclass(sub) or isinstance(sub, type) or name not in {f.name for f in dataclasses.fields(sub)}:
             raise ValueError(f"unknown config key {key!r}")
-        cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(sub, **{name: value})})
+        changed: Any = dataclasses.replace(sub, **{name: value})
+        cfg = dataclasses.replace(cfg, **{section: changed})
     return cfg

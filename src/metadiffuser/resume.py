@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import torch
 from tqdm.auto import tqdm
@@ -208,7 +208,8 @@ class StageLock:
     cannot interleave training states or results; the OS drops it if the process dies."""
 
     def __init__(self, path: Path, what: str):
-        self.path, self.what, self._fh = Path(path), what, None
+        self.path, self.what = Path(path), what
+        self._fh: IO[str] | None = None
 
     def __enter__(self) -> StageLock:
         import os

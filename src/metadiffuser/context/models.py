@@ -9,6 +9,8 @@ change of the normalised state.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
@@ -59,16 +61,20 @@ class ContextModel(nn.Module):
     """E, R and P trained together; R and P later serve as the dual guide's classifiers."""
 
     def __init__(
-        self, obs_dim: int, act_dim: int, h: int, z_dim: int = 64, enc_hidden: int = 128, model_hidden: int = 256, encoder: str = "learned"
+        self,
+        obs_dim: int,
+        act_dim: int,
+        h: int,
+        z_dim: int = 64,
+        enc_hidden: int = 128,
+        model_hidden: int = 256,
+        encoder: Callable[[int, int, int, int], nn.Module] | None = None,
     ):
+        """`encoder(row_dim, h, z_dim, hidden)` builds E (default: the paper's ContextEncoder; the
+        method registry passes e.g. CORRO's); it maps windows [B, N, h, row_dim] to z [B, z_dim]."""
         super().__init__()
         self.obs_dim, self.act_dim, self.h, self.z_dim = obs_dim, act_dim, h, z_dim
-        if encoder == "corro":  # Ours+CORRO: the contrastive encoder, same interface
-            from metadiffuser.context.corro import CorroEncoder
-
-            self.encoder = CorroEncoder(2 * obs_dim + act_dim + 1, h, z_dim, enc_hidden)
-        else:
-            self.encoder = ContextEncoder(2 * obs_dim + act_dim + 1, h, z_dim, enc_hidden)
+        self.encoder = (encoder or ContextEncoder)(2 * obs_dim + act_dim + 1, h, z_dim, enc_hidden)
         self.reward = RewardModel(obs_dim, act_dim, z_dim, model_hidden)
         self.dynamics = DynamicsModel(obs_dim, act_dim, z_dim, model_hidden)
 

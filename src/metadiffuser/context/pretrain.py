@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
+from torch import nn
 
 from metadiffuser.config import ContextConfig
-from metadiffuser.context.corro import RelabelModel, corro_losses
+from metadiffuser.context.corro import CorroEncoder, RelabelModel, corro_losses
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.resume import TrainRuntime
@@ -24,16 +27,22 @@ def pretrain_context(
     act_dim: int,
     rt: TrainRuntime,
     fixed_z: torch.Tensor | None = None,
+    encoder: Callable[[int, int, int, int], nn.Module] | None = None,
+    contrastive: bool = False,
 ) -> ContextModel:
     """Trains E, R, P jointly; with `rt.state_path`, checkpoints every `rt.save_every` steps and
     resumes from there (bit-identical on CPU). With `fixed_z` [n_tasks, z_dim] (Ours+GT) the
-    contexts are given and only R and P learn. With `encoder = "corro"` the encoder learns by
-    CORRO's InfoNCE alone and R, P learn on its (detached) z."""
+    contexts are given and only R and P learn. `encoder` builds E (see ContextModel); with
+    `contrastive` (Ours+CORRO) it learns by CORRO's InfoNCE alone and R, P learn on its
+    (detached) z."""
     generator, device = rt.generator, rt.device
-    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, cfg.encoder).to(device)
+    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, encoder).to(device)
     modules: dict = {"model": model}
-    corro = cfg.encoder == "corro"
-    if corro:
+    corro: CorroEncoder | None = None  # the encoder, when it learns contrastively
+    if contrastive:
+        if not isinstance(model.encoder, CorroEncoder):
+            raise ValueError(f"contrastive pretraining needs a CorroEncoder (per-transition embeddings), got {type(model.encoder).__name__}")
+        corro = model.encoder
         modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(device)
     opt = torch.optim.Adam([p for m in modules.values() for p in m.parameters()], lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
@@ -48,9 +57,9 @@ def pretrain_context(
         s, a, r, s2 = split_transitions(tr, obs_dim, act_dim)
         if fixed_z is not None:
             losses = model.losses_from_z(fixed_z[tasks].to(device), s, a, r, s2)
-        elif corro:
+        elif corro is not None:
             losses = model.losses_from_z(model.encode(w).detach(), s, a, r, s2)
-            extra = corro_losses(model.encoder, modules["relabel"], tasks.to(device), tr, trans.n_tasks, cfg.corro_negatives, cfg.corro_temperature, generator)
+            extra = corro_losses(corro, modules["relabel"], tasks.to(device), tr, trans.n_tasks, cfg.corro_negatives, cfg.corro_temperature, generator)
             losses = {**losses, **extra, "total": losses["total"] + extra["nce"] + extra["relabel"]}
         else:
             losses = model.losses(w, s, a, r, s2)

@@ -8,6 +8,8 @@ to measure that choice against the paper's (`bench/reward_arch.py`).
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 
@@ -42,6 +44,6 @@ class WindowReturnModel(nn.Module):
         """x[B, H, D] normalised plan, z[B, z_dim] -> J[B] (sum of normalised rewards)."""
         emb = self.context_mlp(z)
         h = x.transpose(1, 2)
-        for res1, res2, down in self.blocks:
+        for res1, res2, down in cast("list[tuple[nn.Module, nn.Module, nn.Module]]", self.blocks):
             h = down(res2(res1(h, emb), emb))
         return self.out(h.flatten(1)).squeeze(-1)

@@ -97,7 +97,7 @@ def make_behaviour_policies(family: TaskFamily, train: list[Task], data_cfg, see
     of it as the medium policy; analytic-expert families (Point-Robot) get a medium policy by
     mixing the expert with uniform actions, calibrated to sit half-way in return.
     """
-    if getattr(family, "learned_experts", False):
+    if family.learned_experts:
         random = RandomPolicy(family.act_dim)
         expert: Policy = ExpertPolicy(family.expert_action, noise_std=data_cfg.expert_noise)
         if data_cfg.expert_random_prob > 0:

@@ -30,7 +30,7 @@ def plan_windows(episodes: list[Episode], horizon: int) -> np.ndarray:
     terminated episode also the slices that run past its end into the absorbing terminal state."""
     if horizon < 1:
         raise ValueError(f"planning horizon must be >= 1, got {horizon}")
-    out = []
+    out: list[np.ndarray] = []
     for ep in episodes:
         rows = np.concatenate([ep.observations[:-1], ep.actions], axis=1)
         if ep.terminations[-1]:
@@ -54,7 +54,7 @@ def context_windows(episodes: list[Episode], h: int) -> np.ndarray:
     """[M, h, 2*obs_dim + act_dim + 1]: every length-h slice of transitions inside an episode."""
     if h < 1:
         raise ValueError(f"context length h must be >= 1, got {h}")
-    out = []
+    out: list[np.ndarray] = []
     short: list[np.ndarray] = []
     for ep in episodes:
         tr = transitions(ep)

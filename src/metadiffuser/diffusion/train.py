@@ -26,8 +26,8 @@ class EMA:
     def update(self, model: torch.nn.Module) -> None:
         for e, p in zip(self.model.parameters(), model.parameters()):
             e.mul_(self.decay).add_(p.detach(), alpha=1 - self.decay)
-        for e, b in zip(self.model.buffers(), model.buffers()):
-            e.copy_(b)
+        for eb, b in zip(self.model.buffers(), model.buffers()):
+            eb.copy_(b)
 
     @torch.no_grad()
     def copy_from(self, model: torch.nn.Module) -> None:
@@ -59,7 +59,7 @@ def train_diffusion(
     obs_dim: int,
     act_dim: int,
     rt: TrainRuntime,
-) -> tuple[TemporalUnet, GaussianDiffusion]:
+) -> tuple[torch.nn.Module, GaussianDiffusion]:
     """Returns the EMA noise model. z_bank[n_tasks, n_bank, z_dim] holds contexts per train task.
     With `rt.state_path`, checkpoints every `rt.save_every` steps and resumes from there."""
     generator, device = rt.generator, rt.device

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 from metadiffuser.envs.base import Task, TaskFamily
@@ -37,8 +38,8 @@ def _metaworld(name: str) -> TaskFamily:
 _REGISTRY: dict[str, Callable[[], TaskFamily]] = {
     "point-robot": lambda: PointRobotFamily("semicircle"),
     "point-robot-square": lambda: PointRobotFamily("square"),
-    **{name: (lambda name=name: _mujoco(name)) for name in MUJOCO_FAMILIES},
-    **{name: (lambda name=name: _metaworld(name)) for name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place")},
+    **{name: functools.partial(_mujoco, name) for name in MUJOCO_FAMILIES},
+    **{name: functools.partial(_metaworld, name) for name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place")},
 }
 
 

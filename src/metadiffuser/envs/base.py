@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -62,6 +63,10 @@ class TaskFamily(abc.ABC):
     # Which published definition a family follows where several exist (e.g. "corro" / "pearl" for
     # Ant-Dir); describe() records it, so data collected on one variant are never reused for another.
     variant: str | None = None
+    # Capabilities, declared (not probed): the expert is a shipped learned policy (MuJoCo; else
+    # analytic or scripted), and episodes report info["success"] (Meta-World).
+    learned_experts: bool = False
+    reports_success: bool = False
 
     @abc.abstractmethod
     def _sample_params(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -93,6 +98,22 @@ class TaskFamily(abc.ABC):
 
     def test_tasks(self) -> list[Task]:
         return self._split()[1]
+
+    def use_experts_from(self, folder: Path) -> None:
+        """Take the expert and medium policies from `folder` instead of the shipped ones."""
+        raise ValueError(f"{self.name} has an analytic or scripted expert; data.experts_dir applies to the MuJoCo families")
+
+    def expert_action(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """The Oracle's action for observations [..., obs_dim] of the task with `params`."""
+        raise NotImplementedError(f"{self.name} has no expert")
+
+    def medium_action(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
+        """A learned medium policy's action (families with `learned_experts` only)."""
+        raise NotImplementedError(f"{self.name} has no learned medium policy")
+
+    def expert_info(self) -> dict:
+        """Metadata of the family's learned experts (none for analytic or scripted experts)."""
+        return {}
 
     def snapshot_state(self, env: gym.Env):
         """The simulator state of `env` (to replay a plan open-loop from it later)."""

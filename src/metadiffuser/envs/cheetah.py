@@ -10,11 +10,10 @@ torso's body position (3, absolute x included). Never terminates; 200 steps.
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 
 from metadiffuser.envs.base import Task
-from metadiffuser.envs.mujoco_base import MujocoFamily
+from metadiffuser.envs.mujoco_base import MujocoFamily, SimEnv
 
 CTRL_COST = 0.05
 
@@ -33,7 +32,7 @@ class _CheetahFamily(MujocoFamily):
     obs_dim = 20
     act_dim = 6
 
-    def observation(self, obs: np.ndarray, env: gym.Env) -> np.ndarray:
+    def observation(self, obs: np.ndarray, env: SimEnv) -> np.ndarray:
         return np.concatenate([obs, env.data.body("torso").xpos]).astype(np.float32)
 
 

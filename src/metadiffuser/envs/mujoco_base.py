@@ -18,6 +18,10 @@ import numpy as np
 
 from metadiffuser.envs.base import Task, TaskFamily
 
+# A raw Gymnasium MuJoCo env (MujocoEnv: .model, .data, set_state, _get_obs, dt); the bindings
+# ship no type information, so the hooks that reach into the simulator take it untyped.
+SimEnv = Any
+
 
 def require_mujoco() -> None:
     """A clear message instead of a deep import error when the optional extra is missing."""
@@ -88,33 +92,37 @@ class MujocoFamily(TaskFamily):
         self._actors: dict[str, Any] = {}
         self.experts_dir: Path | None = None  # None: the experts shipped with the package
 
+    def use_experts_from(self, folder: Path) -> None:
+        self.experts_dir = Path(folder)
+        self._actors.clear()
+
     # ---- env construction
     def make_env(self, task: Task, **render_kwargs) -> MujocoTaskEnv:
         """`render_kwargs` (render_mode, width, height) go to gym.make, for videos."""
         return MujocoTaskEnv(self, task.params, **render_kwargs)
 
-    def prepare_model(self, env: gym.Env) -> None:
+    def prepare_model(self, env: SimEnv) -> None:
         """Fix the model where the Gymnasium asset differs from the original (called once per env)."""
 
-    def snapshot_model(self, env: gym.Env) -> dict[str, np.ndarray]:
+    def snapshot_model(self, env: SimEnv) -> dict[str, np.ndarray]:
         """The unrandomised values of what `apply_params` edits."""
         return {}
 
-    def apply_params(self, env: gym.Env, base: dict[str, np.ndarray], params: np.ndarray) -> None:
+    def apply_params(self, env: SimEnv, base: dict[str, np.ndarray], params: np.ndarray) -> None:
         """Write a task's parameters into the simulator (reward-only families: nothing)."""
 
-    def observation(self, obs: np.ndarray, env: gym.Env) -> np.ndarray:
+    def observation(self, obs: np.ndarray, env: SimEnv) -> np.ndarray:
         return np.asarray(obs, dtype=np.float32)
 
-    def terminated(self, env: gym.Env, gym_terminated: bool) -> bool:
+    def terminated(self, env: SimEnv, gym_terminated: bool) -> bool:
         """Whether the step ended the episode (default: Gymnasium's health check, as configured)."""
         return gym_terminated
 
-    def snapshot_state(self, env: gym.Env):
+    def snapshot_state(self, env: SimEnv):
         data = env.unwrapped.data
         return data.qpos.copy(), data.qvel.copy()
 
-    def restore_state(self, env: gym.Env, snapshot) -> np.ndarray:
+    def restore_state(self, env: SimEnv, snapshot) -> np.ndarray:
         raw = env.unwrapped
         raw.set_state(snapshot[0], snapshot[1])
         return self.observation(raw._get_obs(), raw)

@@ -22,10 +22,9 @@ Walker's right foot friction is set back to the original 0.9 (Gymnasium's v5 ass
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 
-from metadiffuser.envs.mujoco_base import MujocoFamily
+from metadiffuser.envs.mujoco_base import MujocoFamily, SimEnv
 
 FIELDS = ("body_mass", "body_inertia", "dof_damping", "geom_friction")
 BASES = {"body_mass": 1.5, "body_inertia": 1.5, "dof_damping": 1.3, "geom_friction": 1.5}
@@ -64,17 +63,17 @@ class _ParamFamily(MujocoFamily):
             i += size
         return out
 
-    def prepare_model(self, env: gym.Env) -> None:
+    def prepare_model(self, env: SimEnv) -> None:
         env.model.opt.timestep = TIMESTEP
         for f in FIELDS:
             shape = getattr(env.model, f).shape
             if shape != self.shapes[f]:
                 raise RuntimeError(f"{self.name}: model field {f} has shape {shape}, expected {self.shapes[f]}")
 
-    def snapshot_model(self, env: gym.Env) -> dict[str, np.ndarray]:
+    def snapshot_model(self, env: SimEnv) -> dict[str, np.ndarray]:
         return {f: getattr(env.model, f).copy() for f in self.fields}
 
-    def apply_params(self, env: gym.Env, base: dict[str, np.ndarray], params: np.ndarray) -> None:
+    def apply_params(self, env: SimEnv, base: dict[str, np.ndarray], params: np.ndarray) -> None:
         for f, mult in self.multipliers(params).items():
             getattr(env.model, f)[:] = base[f] * mult
 
@@ -93,7 +92,7 @@ class _ParamFamily(MujocoFamily):
 class _CorroObservation:
     """CORRO's -Param observation: the full qpos (absolute x included) and qvel, unclipped."""
 
-    def observation(self, obs: np.ndarray, env: gym.Env) -> np.ndarray:
+    def observation(self, obs: np.ndarray, env: SimEnv) -> np.ndarray:
         data = env.unwrapped.data
         return np.concatenate([data.qpos, data.qvel]).astype(np.float32)
 
@@ -129,11 +128,11 @@ class WalkerParamFamily(_CorroObservation, _ParamFamily):
     fields = ("body_mass", "geom_friction")
     min_height = 0.5
 
-    def prepare_model(self, env: gym.Env) -> None:
+    def prepare_model(self, env: SimEnv) -> None:
         super().prepare_model(env)
         env.model.geom("foot_geom").friction[0] = 0.9
 
-    def terminated(self, env: gym.Env, gym_terminated: bool) -> bool:
+    def terminated(self, env: SimEnv, gym_terminated: bool) -> bool:
         return bool(env.unwrapped.data.qpos[1] <= self.min_height)
 
 
@@ -160,6 +159,6 @@ class WalkerParamPearlFamily(_ParamFamily):
     act_dim = 6
     shapes = WALKER_SHAPES
 
-    def prepare_model(self, env: gym.Env) -> None:
+    def prepare_model(self, env: SimEnv) -> None:
         super().prepare_model(env)
         env.model.geom("foot_geom").friction[0] = 0.9

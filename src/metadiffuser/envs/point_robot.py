@@ -8,7 +8,7 @@ starts uniformly on [-1, 1]^2 (PEARL's dense variant).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -85,11 +85,13 @@ class PointRobotFamily(TaskFamily):
         return np.clip((np.asarray(params)[..., :2] - np.asarray(obs)) / MAX_STEP, -1.0, 1.0)
 
     def snapshot_state(self, env: gym.Env):
-        return env._pos.copy(), env._t
+        pr = cast(PointRobotEnv, env.unwrapped)
+        return pr._pos.copy(), pr._t
 
     def restore_state(self, env: gym.Env, snapshot) -> np.ndarray:
-        env._pos, env._t = snapshot[0].copy(), snapshot[1]
-        return env._pos.astype(np.float32)
+        pr = cast(PointRobotEnv, env.unwrapped)
+        pr._pos, pr._t = snapshot[0].copy(), snapshot[1]
+        return pr._pos.astype(np.float32)
 
     def param_summary(self, params: np.ndarray) -> float:
         """The goal's angle."""

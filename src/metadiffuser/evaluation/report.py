@@ -107,3 +107,16 @@ def csv_table(rows: list[dict], columns: list[str]) -> str:
 
 
 SUMMARY_COLUMNS = ["env", "method", "warm_start", "seeds", "episodes", "mean_return", "std_return", "seed_std", "oracle_return", "fraction_of_oracle"]
+
+
+def report_markdown(
+    env: str, preset: str, seeds: list[int], episodes_per_task: int, n_test: int, table: str, solver: str, ms_per_step: float, results_name: str, tag: str = ""
+) -> str:
+    """The text of a run's report.md around its results table."""
+    return (
+        f"# MetaDiffuser results: {env}{' (' + tag + ')' if tag else ''}\n\n"
+        f"Preset `{preset}`, seeds {seeds}, {episodes_per_task} episodes per test task "
+        f"and seed, {n_test} test tasks. Mean and std over tasks, episodes and seeds.\n\n"
+        f"{table}\n\nPlanner: {solver}, {ms_per_step:.1f} ms per env step (all test episodes in one batch).\n\n"
+        f"Config: `config.json` in this folder; per-record planner settings in `{results_name}`.\n"
+    )

@@ -34,7 +34,9 @@ def run_episodes(
     A policy with an `observe(rewards, env_indices)` method is told each step's rewards (Prompt-DT
     needs them for its return-to-go). `success` [n_tasks, E], if given, is filled with whether each
     episode reached the env's `info["success"]` (Meta-World) at any step."""
-    observe = getattr(policy, "observe", None)
+    from metadiffuser.evaluation.agent import RewardObserver
+
+    observe = policy.observe if isinstance(policy, RewardObserver) else None
     E = episodes_per_task
     envs = [family.make_env(tasks[j // E]) for j in range(len(tasks) * E)]
     obs = np.stack([env.reset(seed=seed + j)[0] for j, env in enumerate(envs)]).astype(np.float32)
@@ -70,8 +72,10 @@ class TimedPolicy:
     every active episode)."""
 
     def __init__(self, policy: BatchPolicy):
+        from metadiffuser.evaluation.agent import RewardObserver
+
         self.policy, self.calls, self.seconds = policy, 0, 0.0
-        if hasattr(policy, "observe"):
+        if isinstance(policy, RewardObserver):
             self.observe = policy.observe
 
     def __call__(self, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -19,12 +19,13 @@ import numpy as np
 
 from metadiffuser import pipeline
 from metadiffuser.checkpoint import atomic_write_text
-from metadiffuser.config import Config, with_overrides
+from metadiffuser.config import RUNTIME_KEYS, Config, with_overrides
 from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdown_table, read_results
 from metadiffuser.experiments.definitions import Arm, Experiment
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
+from metadiffuser.runs import RunDir
 
-EVAL_ONLY = ("planner", "eval", *pipeline.RUNTIME_KEYS)  # what an eval-only arm may change
+EVAL_ONLY = ("planner", "eval", *RUNTIME_KEYS)  # what an eval-only arm may change
 
 
 def _eval_only(base: Config, cfg: Config) -> bool:
@@ -44,7 +45,7 @@ def _have(path: Path, cfg: Config) -> bool:
 
 def run_arm(exp: Experiment, arm: Arm, base: Config, out: Path, log=print, progress: bool = True) -> Path:
     """Make sure the arm's results exist; returns its results.json."""
-    base_run = pipeline.RunDir(out / "base")
+    base_run = RunDir(out / "base")
     cfg = with_overrides(base, arm.overrides)
     same = cfg.to_json() == base.to_json()  # e.g. the sweep value the preset already has
     if arm.oracle or same or _eval_only(base, cfg):
@@ -56,7 +57,7 @@ def run_arm(exp: Experiment, arm: Arm, base: Config, out: Path, log=print, progr
         if not _have(path, cfg):
             pipeline.evaluate(cfg, base_run, tag=arm.slug, log=log, progress=progress)
         return path
-    run = pipeline.RunDir(out / arm.run_name)
+    run = RunDir(out / arm.run_name)
     if not _have(run.results()[0], cfg):
         if not _have(base_run.results()[0], base):
             pipeline.run_all(base, base_run.root, log=log, progress=progress)

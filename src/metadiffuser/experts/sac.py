@@ -28,20 +28,21 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from metadiffuser.checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
+from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.data.collect import rollout
-from metadiffuser.data.policies import ExpertPolicy, RandomPolicy
+from metadiffuser.data.policies import ExpertPolicy
 from metadiffuser.envs import get_family
 from metadiffuser.envs.base import Task
 from metadiffuser.envs.mujoco_base import MujocoFamily
-from metadiffuser.experts.actor import SquashedGaussianActor, load_actor, save_actor
-from metadiffuser.experts.store import WEIGHTS_DIR, shipped_path
-from metadiffuser.resume import StopRequest, load_optimizer, optimizer_tensors
+from metadiffuser.experts.actor import SquashedGaussianActor, save_actor
+from metadiffuser.experts.train_state import load_train_state, save_train_state
+from metadiffuser.resume import StopRequest
 from metadiffuser.runtime import resolve_device, tb_writer
 
 
@@ -60,6 +61,10 @@ class ExpertConfig:
     device: str = "auto"
     threads: int = 1
     backend: str = "sb3"  # "sbx" (JAX, faster on CPU) or "sb3"; the shipped experts record theirs
+    # Training-time shaping only (evaluation and export use the benchmark's reward): "healthy" ends a
+    # training episode when Gymnasium's health check fails and pays +1 per healthy step, so that a
+    # benchmark without termination (CORRO's Hopper) does not teach the expert to dive and crawl.
+    train_shaping: str = ""
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -67,6 +72,8 @@ class ExpertConfig:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"unknown SAC backend {self.backend!r}; choose from {BACKENDS}")
+        if self.train_shaping not in SHAPINGS:
+            raise ValueError(f"unknown train_shaping {self.train_shaping!r}; choose from {SHAPINGS}")
 
     def identity(self) -> dict:
         """What a resumed run must share with the run it continues (it may train longer)."""
@@ -75,16 +82,18 @@ class ExpertConfig:
 
 RESUMABLE_KEYS = ("steps", "eval_every", "threads", "device")
 BACKENDS = ("sb3", "sbx")
+SHAPINGS = ("", "healthy")
 
 
 def config_identity(d: dict) -> dict:
     """The identity of a stored config dict; configs written before backends existed were SB3's."""
-    return {k: v for k, v in json.loads(json.dumps({"backend": "sb3", **d})).items() if k not in RESUMABLE_KEYS}
+    return {k: v for k, v in json.loads(json.dumps({"backend": "sb3", "train_shaping": "", **d})).items() if k not in RESUMABLE_KEYS}
 
 
 def read_expert_config(out: Path) -> ExpertConfig:
-    d = json.loads((Path(out) / "expert_config.json").read_text())
-    return ExpertConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    d: dict[str, Any] = json.loads((Path(out) / "expert_config.json").read_text())
+    kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return ExpertConfig(**kwargs)
 
 
 # What each family's expert needs within this machine's budget (SAC ~55-65 steps/s per core).
@@ -94,7 +103,7 @@ DEFAULTS: dict[str, dict] = {
     "cheetah-vel": {"steps": 400_000},
     "cheetah-dir": {"steps": 400_000},
     "ant-dir": {"steps": 1_000_000, "backend": "sbx"},
-    "hopper-param": {"steps": 600_000, "backend": "sbx"},
+    "hopper-param": {"steps": 600_000, "backend": "sbx", "train_shaping": "healthy"},
     "walker-param": {"steps": 1_000_000, "backend": "sbx"},
     "ant-dir-pearl": {"steps": 1_000_000},
     "hopper-param-pearl": {"steps": 300_000},
@@ -102,10 +111,16 @@ DEFAULTS: dict[str, dict] = {
 }
 
 
-def default_expert_config(env: str) -> ExpertConfig:
+def mujoco_family(env: str) -> MujocoFamily:
+    """The family of `env`, which must have learned (SAC) experts."""
     family = get_family(env)
     if not isinstance(family, MujocoFamily):
-        raise ValueError(f"{env} has an analytic expert; SAC experts are for the MuJoCo families")
+        raise ValueError(f"{env} has an analytic or scripted expert; SAC experts are for the MuJoCo families")
+    return family
+
+
+def default_expert_config(env: str) -> ExpertConfig:
+    mujoco_family(env)
     return ExpertConfig(env=env, **DEFAULTS.get(env, {"steps": 300_000}))
 
 
@@ -113,8 +128,8 @@ class TaskSamplingEnv(gym.Env):
     """A family env whose task is redrawn every episode; the observation carries the task's
     ground-truth features, so one policy can act well in all of them."""
 
-    def __init__(self, family: MujocoFamily, seed: int):
-        self.family = family
+    def __init__(self, family: MujocoFamily, seed: int, shaping: str = ""):
+        self.family, self.shaping = family, shaping
         self.rng = np.random.default_rng(seed)
         first = family._sample_params(1, self.rng)[0]
         self.env = family.make_env(Task(family.name, 0, first))
@@ -136,6 +151,9 @@ class TaskSamplingEnv(gym.Env):
 
     def step(self, action):
         obs, r, term, trunc, info = self.env.step(action)
+        if self.shaping == "healthy":
+            healthy = bool(self.env.unwrapped.is_healthy)
+            r, term = r + float(healthy), term or not healthy
         return self._obs(obs), r, term, trunc, info
 
 
@@ -158,72 +176,6 @@ def evaluate_policy(family: MujocoFamily, policy, seed: int = 777) -> float:
     return float(np.mean([ep.episode_return for k, t in enumerate(tasks) for ep in rollout(family, t, policy, n, seed + 100 * k)]))
 
 
-# --------------------------------------------------------------------------- training state
-def _sb3_tensors(model) -> tuple[dict[str, torch.Tensor], dict]:
-    tensors = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
-    groups = {}
-    for name, opt in (("actor_opt", model.actor.optimizer), ("critic_opt", model.critic.optimizer), ("ent_opt", model.ent_coef_optimizer)):
-        t, g = optimizer_tensors(name, opt)
-        tensors.update(t)
-        groups[name] = g
-    tensors["log_ent_coef"] = model.log_ent_coef.detach()
-    return tensors, groups
-
-
-def _load_sb3_tensors(model, tensors: dict[str, torch.Tensor], groups: dict) -> None:
-    model.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("policy.")})
-    load_optimizer("actor_opt", model.actor.optimizer, tensors, groups["actor_opt"])
-    load_optimizer("critic_opt", model.critic.optimizer, tensors, groups["critic_opt"])
-    load_optimizer("ent_opt", model.ent_coef_optimizer, tensors, groups["ent_opt"])
-    with torch.no_grad():
-        model.log_ent_coef.copy_(tensors["log_ent_coef"])
-
-
-def save_train_state(path: Path, model, cfg: ExpertConfig) -> None:
-    if cfg.backend == "sbx":
-        from metadiffuser.experts.sbx_backend import state_tensors
-
-        tensors, groups = state_tensors(model), {}
-    else:
-        tensors, groups = _sb3_tensors(model)
-    rb = model.replay_buffer
-    n = rb.buffer_size if rb.full else rb.pos
-    for f in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
-        tensors[f"replay.{f}"] = torch.from_numpy(np.ascontiguousarray(getattr(rb, f)[:n]))
-    meta = {
-        "kind": "sac-train-state",
-        "config": cfg.to_json(),
-        "num_timesteps": int(model.num_timesteps),
-        "n_updates": int(model._n_updates),
-        "episode_num": int(model._episode_num),
-        "replay_pos": int(rb.pos),
-        "replay_full": bool(rb.full),
-        "param_groups": groups,
-    }
-    save_checkpoint(path, tensors, meta)
-
-
-def load_train_state(path: Path, model, cfg: ExpertConfig) -> int:
-    tensors, meta = load_checkpoint(path, "sac-train-state")
-    if config_identity(meta["config"]) != cfg.identity():
-        raise ValueError(f"{path} was written by another expert config; use another --out or the same settings")
-    if cfg.backend == "sbx":
-        from metadiffuser.experts.sbx_backend import load_state_tensors
-
-        load_state_tensors(model, tensors)
-    else:
-        _load_sb3_tensors(model, tensors, meta["param_groups"])
-    rb = model.replay_buffer
-    for f in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
-        arr = tensors[f"replay.{f}"].numpy()
-        getattr(rb, f)[: len(arr)] = arr
-    rb.pos, rb.full = meta["replay_pos"], meta["replay_full"]
-    model.num_timesteps = meta["num_timesteps"]
-    model._n_updates = meta["n_updates"]
-    model._episode_num = meta["episode_num"]
-    return model.num_timesteps
-
-
 def _snapshot(model, family: MujocoFamily, cfg: ExpertConfig) -> SquashedGaussianActor:
     dims = (family.obs_dim + family.feature_dim, family.act_dim, cfg.hidden)
     if cfg.backend == "sbx":
@@ -233,9 +185,9 @@ def _snapshot(model, family: MujocoFamily, cfg: ExpertConfig) -> SquashedGaussia
     return SquashedGaussianActor.from_sb3(model.actor, *dims).eval()
 
 
-def make_model(cfg: ExpertConfig, env: gym.Env, device: str):
+def make_model(cfg: ExpertConfig, env: gym.Env, device: str | torch.device):
     """A fresh SAC of the configured backend (same hyperparameters for both)."""
-    kwargs = dict(
+    kwargs: dict[str, Any] = dict(
         learning_rate=cfg.lr,
         buffer_size=max(cfg.steps, 1),
         learning_starts=cfg.learning_starts,
@@ -265,9 +217,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm.auto import tqdm
 
-    family = get_family(cfg.env)
-    if not isinstance(family, MujocoFamily):
-        raise ValueError(f"{cfg.env} has an analytic expert; SAC experts are for the MuJoCo families")
+    family = mujoco_family(cfg.env)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "expert_config.json"
@@ -277,7 +227,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    model = make_model(cfg, TaskSamplingEnv(family, cfg.seed), device)
+    model = make_model(cfg, TaskSamplingEnv(family, cfg.seed, cfg.train_shaping), device)
     state_path = out / "train_state.safetensors"
     start = load_train_state(state_path, model, cfg) if state_path.exists() else 0
     if start >= cfg.steps:
@@ -323,74 +273,3 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
         bar.close()
         writer.close()
     return out
-
-
-# --------------------------------------------------------------------------- export
-def read_progress(out: Path) -> list[dict]:
-    path = Path(out) / "progress.jsonl"
-    if not path.exists():
-        raise FileNotFoundError(f"no progress.jsonl in {out}: train the expert first (`metadiffuser expert train`)")
-    recs = {}
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
-    for i, line in enumerate(lines):
-        try:
-            r = json.loads(line)
-        except json.JSONDecodeError:
-            if i == len(lines) - 1:  # a kill during the append: the last line may be cut short
-                break
-            raise ValueError(f"{path}: line {i + 1} is not JSON") from None
-        recs[r["step"]] = r  # a resumed run may repeat a step; the last line wins
-    return [recs[k] for k in sorted(recs)]
-
-
-def choose_snapshots(records: list[dict], random_return: float, target: float = 0.5, score=None, rerank: int = 3) -> tuple[dict, dict]:
-    """The expert is the best evaluated snapshot; the medium one is the earlier snapshot whose
-    return is nearest `target` of the way from the random to the expert return.
-
-    Each training-time evaluation is a handful of episodes, so the single best one is often a
-    lucky draw; with `score(record) -> return` (a longer evaluation), the `rerank` best
-    snapshots are evaluated again and the best of those re-scored returns wins."""
-    if not records:
-        raise ValueError("no evaluated snapshots to choose from")
-    ranked = sorted(records, key=lambda r: (r["eval_return"], r["step"]), reverse=True)
-    if score is None:
-        best = ranked[0]
-        best_return = best["eval_return"]
-    else:
-        rescored = [{**r, "rescored_return": float(score(r))} for r in ranked[: max(rerank, 1)]]
-        best = max(rescored, key=lambda r: (r["rescored_return"], r["step"]))
-        best_return = best["rescored_return"]
-    goal = random_return + target * (best_return - random_return)
-    earlier = [r for r in records if r["step"] < best["step"]] or [best]
-    medium = min(earlier, key=lambda r: abs(r["eval_return"] - goal))
-    return best, {**medium, "target_return": goal}
-
-
-RERANK_SEED = 4242  # the re-scoring episodes differ from the training-time evaluations (seed 777)
-
-
-def export_expert(out: Path, dest: Path | None = None, target: float = 0.5, log=print, rerank: int = 3) -> dict:
-    """Copy the chosen expert and medium snapshots of a training run to the shipped weights
-    (the expert: the best of the `rerank` best-evaluated snapshots, evaluated again; 0: no re-scoring)."""
-    out = Path(out)
-    cfg = read_expert_config(out)
-    family = get_family(cfg.env)
-    random_return = evaluate_policy(family, RandomPolicy(family.act_dim))
-
-    def score(rec: dict) -> float:  # 3x the episodes of a training-time evaluation, other seeds
-        actor, _ = load_actor(out / "snapshots" / f"step_{rec['step']:08d}.safetensors", cfg.env)
-        policy = expert_policy(family, actor)
-        return float(np.mean([evaluate_policy(family, policy, seed=RERANK_SEED + 1000 * i) for i in range(3)]))
-
-    best, medium = choose_snapshots(read_progress(out), random_return, target, score if rerank > 0 else None, rerank)
-    summary = {"env": cfg.env, "random_return": random_return, "expert_config": cfg.to_json()}
-    for role, rec in (("expert", best), ("medium", medium)):
-        actor, meta = load_actor(out / "snapshots" / f"step_{rec['step']:08d}.safetensors", cfg.env)
-        path = shipped_path(cfg.env, role, dest or WEIGHTS_DIR)
-        info = {"family": cfg.env, "role": role, "step": rec["step"], "eval_return": rec["eval_return"], "random_return": random_return}
-        if "rescored_return" in rec:
-            info["rescored_return"] = rec["rescored_return"]
-        save_actor(path, actor, {**info, "expert_config": cfg.to_json()})
-        summary[role] = info
-        log(f"[expert] {cfg.env} {role}: snapshot at step {rec['step']} (eval return {rec['eval_return']:.2f}) -> {path}")
-    return summary

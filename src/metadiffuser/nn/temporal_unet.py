@@ -10,6 +10,7 @@ embedding by zero (`context_mask`), as in the paper's pseudocode.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -123,12 +124,12 @@ class TemporalUnet(nn.Module):
         emb = torch.cat([t_emb, c_emb], dim=-1)
         h = x.transpose(1, 2)
         skips = []
-        for res1, res2, down in self.downs:
+        for res1, res2, down in cast("list[tuple[nn.Module, nn.Module, nn.Module]]", self.downs):
             h = res2(res1(h, emb), emb)
             skips.append(h)
             h = down(h)
         h = self.mid2(self.mid1(h, emb), emb)
-        for res1, res2, up in self.ups:
+        for res1, res2, up in cast("list[tuple[nn.Module, nn.Module, nn.Module]]", self.ups):
             h = torch.cat([h, skips.pop()], dim=1)
             h = up(res2(res1(h, emb), emb))
         return self.final(h).transpose(1, 2)

@@ -18,7 +18,7 @@ from metadiffuser.diffusion.guidance import Guide, RewardGuide, cfg_combine, dua
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample, timesteps
 from metadiffuser.diffusion.train import first_state_mask
-from metadiffuser.nn.temporal_unet import TemporalUnet
+from metadiffuser.nn.noise_model import NoiseModel
 
 
 def solver_options(cfg: PlannerConfig) -> SolverOptions:
@@ -38,7 +38,7 @@ def solver_options(cfg: PlannerConfig) -> SolverOptions:
 class Planner:
     def __init__(
         self,
-        model: TemporalUnet,
+        model: NoiseModel,
         diffusion: GaussianDiffusion,
         norms: TrajectoryNormalizers,
         context: ContextModel,
@@ -65,6 +65,15 @@ class Planner:
     def with_config(self, cfg: PlannerConfig) -> Planner:
         """The same trained models planning with other settings (solver, steps, omega, ...)."""
         return Planner(self.model, self.diffusion, self.norms, self.context, cfg, self.obs_dim, self.act_dim, self.conditional, self.uncond_trained)
+
+    def network_batch(self, n_envs: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Inputs (x, k, z) of the size of one batched noise-model call when planning for n_envs
+        episodes (C candidates each, CFG's two branches in one batch): what a timing needs."""
+        B = n_envs * self.cfg.n_candidates * (2 if self.conditional and self.cfg.omega != 1.0 else 1)
+        x = torch.randn(B, self.model.horizon, self.obs_dim + self.act_dim, device=self.device)
+        k = torch.zeros(B, dtype=torch.long, device=self.device)
+        z = torch.randn(B, self.model.context_dim, device=self.device) if self.conditional else None
+        return x, k, z
 
     def network_calls_per_plan(self, warm: bool = True) -> int:
         """Noise-model evaluations one plan needs (CFG's two branches share one batched call);
@@ -98,6 +107,8 @@ class Planner:
         """The previous plans [N*C, H, D] shifted one step ahead (last row repeated) and
         re-noised to `warm_level()`: where a re-plan starts instead of pure noise."""
         k = self.warm_level()
+        if k is None:
+            raise ValueError("warm_init needs planner.replan_from > 0 (a warm-start level)")
         shifted = torch.cat([previous[:, 1:], previous[:, -1:]], dim=1)
         kt = torch.full((shifted.shape[0],), k, dtype=torch.long, device=shifted.device)
         return self.diffusion.q_sample(shifted, kt, randn_on(shifted.shape, shifted.device, generator)), k
@@ -156,7 +167,7 @@ class ReplanningPolicy:
     def __call__(self, obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
         idx_t = torch.as_tensor(np.asarray(idx), dtype=torch.long)
         warm = self.planner.warm_level() is not None and self.plans is not None
-        previous = self.plans[idx_t] if warm else None
+        previous = self.plans[idx_t] if warm and self.plans is not None else None
         actions, best = self.planner.act_and_plan(obs, self.z_env[idx_t], self.generator, previous)
         if self.plans is None:
             self.plans = torch.zeros(len(self.z_env), *best.shape[1:], device=best.device)

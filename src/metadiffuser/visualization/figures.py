@@ -123,10 +123,10 @@ def context_pca(family, planner: Planner, warm: dict[str, list], n_windows: int,
     P = Zc @ vt[:2].T
     qs = list(warm)
     fig, axes = plt.subplots(1, len(qs), figsize=(3.4 * len(qs), 3.0), squeeze=False)
-    colour, panel = np.asarray(colour), np.asarray(panel)
+    colours, panels = np.asarray(colour), np.asarray(panel)
     for ax, q in zip(axes[0], qs):
-        m = panel == q
-        sc = ax.scatter(P[m, 0], P[m, 1], c=colour[m], cmap="viridis", s=10, vmin=colour.min(), vmax=colour.max())
+        m = panels == q
+        sc = ax.scatter(P[m, 0], P[m, 1], c=colours[m], cmap="viridis", s=10, vmin=colours.min(), vmax=colours.max())
         ax.set_title(f"{q} warm-start data", fontsize=9)
         ax.tick_params(labelsize=7)
     fig.colorbar(sc, ax=list(axes[0]), shrink=0.8, label="task parameter")

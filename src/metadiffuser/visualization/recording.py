@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,7 +36,7 @@ def record_episodes(
     envs = [family.make_env(t) for t in tasks]
     obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]).astype(np.float32)
     policy = ReplanningPolicy(planner, z, generator)
-    rec = [{"s": [o.copy()], "a": [], "p": [], "r": 0.0, "snap": []} for o in obs]
+    rec: list[dict[str, Any]] = [{"s": [o.copy()], "a": [], "p": [], "r": 0.0, "snap": []} for o in obs]
     active = np.arange(len(envs))
     t = 0
     while len(active) and (max_steps is None or t < max_steps):
@@ -43,6 +44,7 @@ def record_episodes(
         for j in active:
             rec[j]["snap"].append(family.snapshot_state(envs[j]))
         actions = policy(obs[active], active)
+        assert policy.plans is not None  # set by the call above
         plans = _unnormalize_plans(planner, policy.plans[torch.as_tensor(active)])
         still = []
         for a, p, j in zip(actions, plans, active):

@@ -8,9 +8,12 @@ from pathlib import Path
 
 import torch
 
-from metadiffuser import pipeline
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.data.storage import load_datasets
+from metadiffuser.loading import load_agent
+from metadiffuser.methods.registry import method_name
+from metadiffuser.planning.agent import PlannerAgent
+from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device, seed_everything
 from metadiffuser.visualization import figures
 from metadiffuser.visualization.recording import record_episodes
@@ -19,14 +22,16 @@ FIGURE_SECTION = "## Figures"
 
 
 def _planner_and_z(run_dir: Path, seed: int, warm_start: str = "expert"):
-    run = pipeline.RunDir(run_dir)
-    cfg = pipeline.load_config(run)
-    family = pipeline.family_of(cfg)
-    planner = pipeline.load_planner(cfg, run, seed, resolve_device(cfg.device))
+    run = RunDir(run_dir)
+    cfg = load_config(run)
+    family = family_of(cfg)
+    agent = load_agent(cfg, run, seed, resolve_device(cfg.device))
+    if not isinstance(agent, PlannerAgent):
+        raise ValueError(f"visualize draws a planner's plans; {run_dir} holds a {cfg.agent} agent")
     gen = seed_everything(20_000 + seed)
     warm = load_datasets(run.data, family, family.test_tasks(), warm_start)
-    z = pipeline.test_contexts(cfg, family, planner, warm, gen)
-    return run, cfg, family, planner, z, gen
+    z = agent.contexts(warm, gen)
+    return run, cfg, family, agent.planner, z, gen
 
 
 def visualize(
@@ -37,13 +42,14 @@ def visualize(
     out = run.root / "figures"
     tasks = family.test_tasks()[:max_tasks]
     z = z[: len(tasks)]
-    made, numbers = {}, {}
-    name = pipeline.method_name(cfg)
+    made: dict[str, Path] = {}
+    numbers: dict[str, float] = {}
+    name = method_name(cfg)
     episodes = {name: record_episodes(family, tasks, planner, z, seed=123, generator=gen, max_steps=max_steps)}
     if family.name.startswith("point-robot"):
         if baseline is not None:
             _, bcfg, _, bplanner, bz, bgen = _planner_and_z(baseline, seed)
-            episodes[f"{pipeline.method_name(bcfg)} (baseline)"] = record_episodes(family, tasks, bplanner, bz[: len(tasks)], seed=123, generator=bgen, max_steps=max_steps)
+            episodes[f"{method_name(bcfg)} (baseline)"] = record_episodes(family, tasks, bplanner, bz[: len(tasks)], seed=123, generator=bgen, max_steps=max_steps)
         made["paths"] = figures.save(figures.point_robot_paths(episodes), out / "paths.png")
     # generated vs real, with and without the dynamics guide
     lam = cfg.planner.lam if cfg.planner.lam != 0 else 1.0
@@ -66,8 +72,8 @@ def visualize(
     summary = _write_summary(run, made, numbers, seed)
     for k, v in made.items():
         log(f"[visualize] {k}: {v}")
-    for k, v in numbers.items():
-        log(f"[visualize] {k}: {v:.4g}")
+    for k, x in numbers.items():
+        log(f"[visualize] {k}: {x:.4g}")
     if video:  # last, so that the figures are written even where no GL backend can render
         from metadiffuser.visualization.video import render_episode
 
@@ -77,14 +83,14 @@ def visualize(
     return summary
 
 
-def _write_summary(run: pipeline.RunDir, made: dict, numbers: dict, seed: int) -> dict:
+def _write_summary(run: RunDir, made: dict, numbers: dict, seed: int) -> dict:
     summary = {"files": {k: str(Path(v).relative_to(run.root)) for k, v in made.items()}, "numbers": numbers, "seed": seed}
     atomic_write_text(run.root / "figures" / "figures.json", json.dumps(summary, indent=2))
     _link_in_report(run, summary)
     return summary
 
 
-def _link_in_report(run: pipeline.RunDir, summary: dict) -> None:
+def _link_in_report(run: RunDir, summary: dict) -> None:
     """Replace the figures section of report.md (written by evaluate) with links to the images."""
     path = run.results()[1]
     text = path.read_text() if path.exists() else f"# {run.root.name}\n"

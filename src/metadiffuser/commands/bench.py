@@ -15,13 +15,16 @@ from pathlib import Path
 
 import torch
 
-from metadiffuser import pipeline
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import PlannerConfig
 from metadiffuser.data.storage import load_datasets
+from metadiffuser.evaluation.agent import meta_test
 from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
+from metadiffuser.loading import load_agent, load_context, train_data
+from metadiffuser.planning.agent import PlannerAgent
 from metadiffuser.planning.planner import Planner, solver_options
+from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device, seed_everything
 
 
@@ -42,11 +45,7 @@ def parse_setting(text: str) -> dict:
 
 def network_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
     """Milliseconds of the bare noise-model calls one planning step needs, on the same batch."""
-    C = planner.cfg.n_candidates
-    B = n_envs * C * (2 if planner.conditional and planner.cfg.omega != 1.0 else 1)
-    H, D = planner.model.horizon, planner.obs_dim + planner.act_dim
-    x, k = torch.randn(B, H, D, device=planner.device), torch.zeros(B, dtype=torch.long, device=planner.device)
-    z = torch.randn(B, planner.model.context_dim, device=planner.device) if planner.conditional else None
+    x, k, z = planner.network_batch(n_envs)
     calls = planner.network_calls_per_plan()
     with torch.no_grad():
         planner.model(x, k, z)
@@ -65,7 +64,7 @@ def guide_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
         return 0.0
     B = n_envs * planner.cfg.n_candidates
     H, D = planner.model.horizon, planner.obs_dim + planner.act_dim
-    x, z = torch.randn(B, H, D, device=planner.device), torch.randn(B, planner.model.context_dim, device=planner.device)
+    x, z = torch.randn(B, H, D, device=planner.device), torch.randn(B, planner.context.z_dim, device=planner.device)
     ks = timesteps(planner.diffusion, planner.opts, planner.warm_level())
     guided = sum(1 for k in ks if k >= planner.opts.t_stopgrad) if planner.opts.guide_scale else 0
     kt = torch.zeros(B, dtype=torch.long)
@@ -79,14 +78,14 @@ def guide_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
     return 1000 * (time.perf_counter() - t0) / repeats
 
 
-def training_steps_per_second(cfg, run: pipeline.RunDir, seed: int, steps: int = 30) -> float:
+def training_steps_per_second(cfg, run: RunDir, seed: int, steps: int = 30) -> float:
     """Diffusion training throughput with the run's config (fresh weights, the run's data)."""
     from metadiffuser.diffusion.train import train_diffusion
     from metadiffuser.resume import TrainRuntime
 
     device = resolve_device(cfg.device)
-    context, norms = pipeline.load_context(cfg, run, seed, device)
-    family, tasks, by_q = pipeline._train_data(cfg, run)
+    context, norms = load_context(cfg, run, seed, device)
+    family, tasks, by_q = train_data(cfg, run)
     from metadiffuser.data.prepare import plan_arrays
 
     plans = plan_arrays(by_q["expert"], norms, cfg.diffusion.horizon, family.obs_dim)
@@ -98,15 +97,18 @@ def training_steps_per_second(cfg, run: pipeline.RunDir, seed: int, steps: int =
 
 
 def run_bench(run_dir: Path, settings: list[str], seed: int = 0, warm_start: str = "expert", episodes: int | None = None, log=print) -> list[dict]:
-    run = pipeline.RunDir(run_dir)
-    cfg = pipeline.load_config(run)
+    run = RunDir(run_dir)
+    cfg = load_config(run)
     if episodes is not None:
         cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, episodes_per_task=episodes))
-    family = pipeline.family_of(cfg)
+    family = family_of(cfg)
     test = family.test_tasks()
     E = cfg.eval.episodes_per_task
     device = resolve_device(cfg.device)
-    base = pipeline.load_planner(cfg, run, seed, device)
+    agent = load_agent(cfg, run, seed, device)
+    if not isinstance(agent, PlannerAgent):
+        raise ValueError(f"bench times planners; {run_dir} holds a {cfg.agent} agent")
+    base = agent.planner
     warm = load_datasets(run.data, family, test, warm_start)
     oracle = float(run_episodes(family, test, oracle_policy(family, test, E), E, seed=0).mean())
     rows = []
@@ -114,7 +116,7 @@ def run_bench(run_dir: Path, settings: list[str], seed: int = 0, warm_start: str
         over = parse_setting(text)
         planner = base.with_config(dataclasses.replace(cfg.planner, **over))
         gen = seed_everything(10_000 + seed)
-        rets, ms = pipeline.meta_test(cfg, family, planner, warm, seed, gen)
+        rets, ms = meta_test(family, agent.with_planner(planner), warm, E, seed, gen)
         net = network_ms(planner, len(test) * E)
         gms = guide_ms(planner, len(test) * E)
         row = {
@@ -141,12 +143,14 @@ def run_bench(run_dir: Path, settings: list[str], seed: int = 0, warm_start: str
 
 def bench_table(rows: list[dict], base: str | None = None) -> str:
     """Markdown: each setting's return and latency, and its speed-up and return relative to `base`."""
-    ref = next((r for r in rows if r["setting"] == base), rows[0]) if rows else None
     lines = [
         "| setting | network calls | return | fraction of oracle | ms / env step | U-Net ms | guide ms "
         "| overhead vs U-Net | overhead vs all networks | speed-up | return vs base |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    if not rows:
+        return "\n".join(lines)
+    ref = next((r for r in rows if r["setting"] == base), rows[0])
     for r in rows:
         lines.append(
             f"| {r['setting']} | {r['network_calls']} | {r['mean_return']:.3f} +- {r['std_return']:.3f} | {r['fraction_of_oracle']:.3f} "

@@ -1,0 +1,1 @@
+"""Methods the pipeline trains and evaluates, and their registry (methods.registry)."""

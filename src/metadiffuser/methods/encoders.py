@@ -1,0 +1,12 @@
+"""The context encoders (`context.encoder`): the paper's, CORRO's contrastive one, ground truth."""
+
+from __future__ import annotations
+
+from metadiffuser.context.corro import CorroEncoder
+from metadiffuser.context.models import ContextEncoder
+from metadiffuser.methods.specs import EncoderSpec
+
+LEARNED = EncoderSpec("learned", ContextEncoder)  # the paper's E, trained with R and P (eq. 1)
+CORRO = EncoderSpec("corro", CorroEncoder, contrastive=True)  # Ours+CORRO
+# Ours+GT: z = the task's true parameters; an (unused) E is still built so checkpoints keep their layout
+GROUND_TRUTH = EncoderSpec("gt", ContextEncoder, ground_truth=True)

@@ -1,0 +1,40 @@
+"""The plan generators of the planner agent (`diffusion.generator`): diffusion and CVAE."""
+
+from __future__ import annotations
+
+import torch
+
+from metadiffuser.baselines.cvae import CVAEPlanner, PlanCVAE, train_cvae
+from metadiffuser.checkpoint import load_module
+from metadiffuser.config import Config
+from metadiffuser.context.models import ContextModel
+from metadiffuser.data.normalizer import TrajectoryNormalizers
+from metadiffuser.diffusion.process import GaussianDiffusion
+from metadiffuser.diffusion.train import build_unet, train_diffusion
+from metadiffuser.methods.specs import GeneratorSpec
+from metadiffuser.planning.planner import Planner
+
+
+def _diffusion_planner(cfg: Config, tensors: dict, meta: dict, context: ContextModel, norms: TrajectoryNormalizers, device: torch.device) -> Planner:
+    d = cfg.diffusion
+    model = build_unet(d, meta["obs_dim"], meta["act_dim"], meta["z_dim"])
+    load_module(model, tensors, "ema")
+    diffusion = GaussianDiffusion(d.n_steps, d.schedule, d.predict_epsilon)
+    # beta = 1 never showed the model a context (UDiffuser); beta = 0 never trained its null branch
+    return Planner(model.to(device).eval(), diffusion, norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"], conditional=d.beta < 1.0, uncond_trained=d.beta > 0)
+
+
+def _cvae_planner(cfg: Config, tensors: dict, meta: dict, context: ContextModel, norms: TrajectoryNormalizers, device: torch.device) -> CVAEPlanner:
+    d = cfg.diffusion
+    cvae = PlanCVAE(d.horizon, meta["obs_dim"], meta["act_dim"], meta["z_dim"], d.cvae_latent, d.cvae_hidden)
+    load_module(cvae, tensors, "ema")
+    return CVAEPlanner(cvae.to(device).eval(), norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"])
+
+
+DIFFUSION = GeneratorSpec(
+    "diffusion",
+    train=lambda *args: train_diffusion(*args)[0],
+    planner=_diffusion_planner,
+    method=lambda cfg: "udiffuser" if cfg.diffusion.beta >= 1.0 else "metadiffuser",  # beta = 1: the paper's UDiffuser
+)
+CVAE = GeneratorSpec("cvae", train=train_cvae, planner=_cvae_planner, method=lambda cfg: "cvae-planner")

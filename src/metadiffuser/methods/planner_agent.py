@@ -1,0 +1,106 @@
+"""The planner agent (`agent = planner`): MetaDiffuser, its ablations and generators.
+
+    pretrain   E, R, P on the training tasks (eq. 1)            -> seed_<s>/context.safetensors
+    train      the plan generator on the z bank (eq. 5)        -> seed_<s>/diffusion.safetensors
+    load       a PlannerAgent: the planner and its test-task contexts
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+
+import torch
+
+from metadiffuser.checkpoint import module_tensors, save_checkpoint
+from metadiffuser.config import Config
+from metadiffuser.context.ground_truth import gt_contexts
+from metadiffuser.context.models import ContextModel
+from metadiffuser.context.pretrain import pretrain_context
+from metadiffuser.context.z_bank import fixed_z_bank, learned_z_bank
+from metadiffuser.data.prepare import Ragged, fit_normalizers, plan_arrays
+from metadiffuser.envs import Task, TaskFamily
+from metadiffuser.evaluation.rollout import infer_contexts
+from metadiffuser.loading import context_data, load_context, train_data
+from metadiffuser.methods.specs import AgentSpec
+from metadiffuser.planning.agent import ContextSource, PlannerAgent
+from metadiffuser.runs import CONTEXT_SECTIONS, RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
+from metadiffuser.runtime import resolve_device, seed_everything
+
+DIFFUSION_SECTIONS = ("data", "context", "diffusion")
+
+
+def _registry():
+    from metadiffuser.methods import registry
+
+    return registry
+
+
+@locked("pretrain")
+def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+    ckpt = run.context_ckpt(seed)
+    h = hash_if_pending(cfg, ckpt, "context", CONTEXT_SECTIONS, force, log, "pretrain")
+    if h is None:
+        return
+    family, tasks, by_q = train_data(cfg, run)
+    norms = fit_normalizers([ds for q in by_q for ds in by_q[q]])
+    windows, trans = context_data(cfg, family, by_q, norms)
+    t0 = time.time()
+    enc = _registry().encoder_of(cfg)
+    fixed_z = gt_contexts(family, tasks, cfg.context.z_dim) if enc.ground_truth else None
+    with training(cfg, run, seed, "context", h, seed_everything(seed), force, progress) as rt:
+        model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, rt, fixed_z, enc.build, enc.contrastive)
+        meta = stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, t0, context=asdict(cfg.context))
+        save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
+    log(f"[pretrain] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+
+
+def training_z_bank(cfg: Config, family: TaskFamily, tasks: list[Task], context: ContextModel, windows: Ragged, gen: torch.Generator) -> torch.Tensor:
+    """[n_train, z_bank, z_dim]: the contexts the generator is trained on."""
+    if _registry().encoder_of(cfg).ground_truth:
+        return fixed_z_bank(gt_contexts(family, tasks, cfg.context.z_dim), cfg.diffusion.z_bank)
+    return learned_z_bank(context, windows, len(tasks), len(cfg.context.train_qualities), cfg.diffusion.z_bank, cfg.diffusion.z_windows, gen)
+
+
+@locked("train")
+def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+    ckpt = run.ckpt(seed, "diffusion")
+    h = hash_if_pending(cfg, ckpt, "diffusion", DIFFUSION_SECTIONS, force, log, "train")
+    if h is None:
+        return
+    context, norms = load_context(cfg, run, seed, resolve_device(cfg.device))
+    family, tasks, by_q = train_data(cfg, run)
+    plans = plan_arrays(by_q["expert"], norms, cfg.diffusion.horizon, family.obs_dim)
+    windows, _ = context_data(cfg, family, by_q, norms)
+    gen = seed_everything(seed + 1)
+    z_bank = training_z_bank(cfg, family, tasks, context, windows, gen)
+    t0 = time.time()
+    with training(cfg, run, seed, "diffusion", h, gen, force, progress) as rt:
+        model = _registry().generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
+        meta = stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion))
+        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
+    log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+
+
+def test_context_source(cfg: Config, family: TaskFamily, planner) -> ContextSource:
+    """How the planner gets each test task's z: its true parameters (Ours+GT), or E on the task's
+    warm-start data (`eval.context_windows` windows)."""
+    if _registry().encoder_of(cfg).ground_truth:
+        return lambda warm, gen: gt_contexts(family, [ds.task for ds in warm], cfg.context.z_dim).to(planner.device)
+    return lambda warm, gen: infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
+
+
+def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> PlannerAgent:
+    context, norms = load_context(cfg, run, seed, device)
+    tensors, meta = load_stage_checkpoint(cfg, run.ckpt(seed, "diffusion"), "diffusion", DIFFUSION_SECTIONS)
+    planner = _registry().generator_of(cfg).planner(cfg, tensors, meta, context, norms, device)
+    return PlannerAgent(planner, test_context_source(cfg, family_of(cfg), planner))
+
+
+AGENT = AgentSpec(
+    "planner",
+    sections=DIFFUSION_SECTIONS,
+    stages=(("pretrain", pretrain), ("train", train)),
+    load=load,
+    method=lambda cfg: _registry().generator_of(cfg).method(cfg),
+)

@@ -1,0 +1,53 @@
+"""The Prompt-DT baseline (`agent = prompt-dt`): one stage, `train`, on the training tasks' expert
+trajectories -> seed_<s>/prompt_dt.safetensors; no context model."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from metadiffuser.baselines.prompt_dt import PromptDT, PromptDTAgent, Segments, train_prompt_dt
+from metadiffuser.checkpoint import load_module, module_tensors, save_checkpoint
+from metadiffuser.config import Config
+from metadiffuser.data.normalizer import Normalizer
+from metadiffuser.data.prepare import fit_normalizers
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.methods.specs import AgentSpec
+from metadiffuser.runs import RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
+from metadiffuser.runtime import seed_everything
+
+SECTIONS = ("data", "prompt_dt")
+
+
+@locked("prompt_dt")
+def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+    ckpt = run.ckpt(seed, "prompt_dt")
+    h = hash_if_pending(cfg, ckpt, "prompt-dt", SECTIONS, force, log, "train")
+    if h is None:
+        return
+    family = family_of(cfg)
+    expert = load_datasets(run.data, family, family.train_tasks(), "expert")
+    obs_norm = fit_normalizers(expert).obs
+    returns = np.array([e.episode_return for ds in expert for e in ds.episodes])
+    scale = float(max(np.abs(returns).max(), 1e-6))
+    segments = Segments.from_datasets(expert, obs_norm, scale)
+    model = PromptDT(family.obs_dim, family.act_dim, cfg.prompt_dt, family.episode_length)
+    t0 = time.time()
+    with training(cfg, run, seed, "prompt_dt", h, seed_everything(seed + 2), force, progress) as rt:
+        model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, rt)
+        # a fixed target return, as the original's per-env constant
+        meta = stage_meta("prompt-dt", cfg, seed, family, SECTIONS, h, t0, max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
+        save_checkpoint(ckpt, {**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
+    log(f"[train] prompt-dt seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+
+
+def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> PromptDTAgent:
+    tensors, meta = load_stage_checkpoint(cfg, run.ckpt(seed, "prompt_dt"), "prompt-dt", SECTIONS)
+    model = PromptDT(meta["obs_dim"], meta["act_dim"], cfg.prompt_dt, meta["max_ep_len"])
+    load_module(model, tensors, "model")
+    return PromptDTAgent(model.to(device).eval(), Normalizer.from_state_dict(tensors, "obs"), meta)
+
+
+AGENT = AgentSpec("prompt-dt", sections=SECTIONS, stages=(("train", train),), load=load, method=lambda cfg: "prompt-dt")

@@ -1,0 +1,176 @@
+"""The named presets as data: dotted-key overrides of the config schema's defaults.
+
+    quick   tiny networks and step counts, for tests (seconds)
+    cpu     real results on a 2-core machine (the default)
+    paper   appendix H's settings, for a GPU
+
+`make_config(env, preset)` applies layers in order with `config.with_overrides`: the preset's
+base layer, the layers for the family's kind (MuJoCo, Meta-World, few training tasks, ...), and
+the paper's per-family choices (h, H, K, beta, omega, lambda) where the preset takes them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from metadiffuser.config import PRESETS, Config, with_overrides
+
+
+@dataclass(frozen=True)
+class FamilySettings:
+    """The per-environment choices of the paper (appendix H and the ablation tables' settings
+    that give its headline numbers): h, H, K, beta, omega, lambda."""
+
+    h: int
+    horizon: int
+    n_steps: int
+    beta: float
+    omega: float
+    lam: float
+
+    def overrides(self, n_steps: int | None = None) -> dict:
+        return {
+            "context.h": self.h,
+            "diffusion.horizon": self.horizon,
+            "diffusion.beta": self.beta,
+            "diffusion.n_steps": n_steps or self.n_steps,
+            "planner.omega": self.omega,
+            "planner.lam": self.lam,
+        }
+
+
+PAPER_SETTINGS: dict[str, FamilySettings] = {
+    "point-robot": FamilySettings(h=4, horizon=4, n_steps=100, beta=0.3, omega=1.2, lam=0.5),
+    "cheetah-vel": FamilySettings(h=10, horizon=16, n_steps=100, beta=0.3, omega=1.6, lam=1.0),
+    "cheetah-dir": FamilySettings(h=10, horizon=16, n_steps=100, beta=0.0, omega=2.0, lam=0.5),
+    "ant-dir": FamilySettings(h=10, horizon=32, n_steps=100, beta=0.2, omega=1.4, lam=1.0),
+    "hopper-param": FamilySettings(h=20, horizon=32, n_steps=50, beta=0.1, omega=2.0, lam=2.0),
+    "walker-param": FamilySettings(h=20, horizon=32, n_steps=100, beta=0.2, omega=1.8, lam=2.0),
+}
+PAPER_SETTINGS["point-robot-square"] = PAPER_SETTINGS["point-robot"]
+for _name in ("ant-dir", "hopper-param", "walker-param"):  # the PEARL variants take the paper's settings too
+    PAPER_SETTINGS[f"{_name}-pearl"] = PAPER_SETTINGS[_name]
+# Meta-World: the paper gives no settings; ours, by analogy with its 200-step MuJoCo families
+for _name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place"):
+    PAPER_SETTINGS[_name] = FamilySettings(h=10, horizon=16, n_steps=100, beta=0.2, omega=1.4, lam=1.0)
+
+CPU_DIFFUSION_STEPS = 20  # K of the cpu preset (the paper's K in {20, 50, 100}: Table 10 shows 20 costs little)
+
+QUICK = {
+    "data.episodes_per_task": 4,
+    "data.warm_start_episodes": 2,
+    "context.steps": 60,
+    "context.batch_tasks": 16,
+    "context.enc_hidden": 32,
+    "context.model_hidden": 32,
+    "context.max_windows": 4,
+    "diffusion.steps": 60,
+    "diffusion.batch_size": 32,
+    "diffusion.dim": 8,
+    "diffusion.n_steps": 5,
+    "diffusion.z_bank": 4,
+    "diffusion.ema_start": 10,
+    "diffusion.ema_every": 5,
+    "planner.n_candidates": 2,
+    "planner.t_stopgrad": 1,
+    "eval.episodes_per_task": 1,
+    "eval.context_windows": 4,
+    "prompt_dt.embed_dim": 16,
+    "prompt_dt.n_layer": 1,
+    "prompt_dt.steps": 20,
+    "prompt_dt.batch_size": 8,
+    "prompt_dt.warmup_steps": 5,
+}
+# 200- and 500-step families (MuJoCo, Meta-World): fewer episodes, and the family's h and H at tiny
+# width so that the real shapes are exercised
+QUICK_LONG = {"data.episodes_per_task": 2, "data.warm_start_episodes": 1}
+QUICK_MANY_TASKS = {"data.episodes_per_task": 1}  # Meta-World's 50 training goals
+
+# MuJoCo families on 2 CPU cores: 200-step episodes and 16-32-step plans need a deeper U-Net (three
+# levels) and more steps than Point-Robot, and fewer episodes per task; about an hour per seed here
+# (collect ~5 min, pretrain ~5, train ~35, evaluate ~5-15).
+MUJOCO_CPU = {
+    "data.episodes_per_task": 20,
+    "data.warm_start_episodes": 5,
+    "data.expert_noise": 0.1,
+    "context.steps": 6000,
+    "context.max_windows": 32,
+    "context.targets_per_task": 32,
+    "diffusion.dim": 32,
+    "diffusion.dim_mults": (1, 2, 4),
+    "diffusion.batch_size": 64,
+    "diffusion.steps": 30_000,
+    "diffusion.lr": 5e-4,
+    "diffusion.ema_start": 1000,
+    "diffusion.z_windows": 16,
+    "eval.episodes_per_task": 3,
+    "eval.context_windows": 64,
+}
+FEW_TASKS_CPU = {"data.episodes_per_task": 100}  # Cheetah-Dir's two tasks
+# Meta-World ML1 on 2 CPU cores: 500-step episodes of a 39-D robot, 50 train goals. Few episodes per
+# goal (4 per quality; the scripted expert with 0.1 action noise), 2 test episodes per goal, half the
+# MuJoCo preset's training steps (the 39-D robot's plans cost ~1.6x a Cheetah's per step); collect ~7
+# CPU-minutes, train ~30, evaluate ~5 per quality.
+METAWORLD_CPU = {
+    **MUJOCO_CPU,
+    "data.episodes_per_task": 4,
+    "data.warm_start_episodes": 2,
+    "context.steps": 4000,
+    "diffusion.steps": 15_000,
+    "eval.episodes_per_task": 2,
+}
+
+PAPER = {
+    "data.episodes_per_task": 200,
+    "context.steps": 100_000,
+    "context.batch_tasks": 64,
+    "context.lr": 2e-4,
+    "context.model_hidden": 256,
+    "diffusion.steps": 1_000_000,
+    "diffusion.batch_size": 32,
+    "diffusion.lr": 2e-4,
+    "diffusion.dim_mults": (1, 2, 4),
+    "diffusion.ema_start": 2000,
+    "planner.n_candidates": 64,
+    "eval.episodes_per_task": 5,
+    "prompt_dt.embed_dim": 128,
+    "prompt_dt.steps": 100_000,
+    "prompt_dt.lr": 1e-4,
+    "prompt_dt.warmup_steps": 10_000,
+}
+PAPER_MUJOCO = {"data.episodes_per_task": 50}
+
+
+def preset_layers(env: str, preset: str) -> list[dict]:
+    """The override layers of `preset` for `env`, in the order they apply."""
+    from metadiffuser.envs import get_family
+
+    family = get_family(env)  # fail early on an unknown env name
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
+    long = family.episode_length >= 200  # the MuJoCo and Meta-World families
+    fs = PAPER_SETTINGS.get(env)
+    n_train = len(family.train_tasks())
+    if preset == "quick":
+        layers: list[dict[str, Any]] = [QUICK]
+        if long:
+            layers += [QUICK_LONG] + ([QUICK_MANY_TASKS] if n_train > 40 else [])
+            if fs is not None:
+                layers.append({"context.h": fs.h, "diffusion.horizon": fs.horizon, "diffusion.dim_mults": (1, 2, 4)})
+        return layers
+    if preset == "cpu":
+        if family.reports_success and fs is not None:  # Meta-World
+            return [METAWORLD_CPU, fs.overrides(CPU_DIFFUSION_STEPS)]
+        if family.learned_experts:  # MuJoCo
+            return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + ([fs.overrides(CPU_DIFFUSION_STEPS)] if fs else [])
+        return []  # Point-Robot: the schema's defaults are its cpu preset
+    return [PAPER] + ([PAPER_MUJOCO] if family.learned_experts else []) + ([fs.overrides()] if fs else [])
+
+
+def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
+    """The defaults of `preset` for `env`."""
+    cfg = Config(env=env, preset=preset)
+    for layer in preset_layers(env, preset):
+        cfg = with_overrides(cfg, layer)
+    return cfg

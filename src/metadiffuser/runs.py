@@ -1,0 +1,234 @@
+"""Run-directory bookkeeping: the layout, one-process-per-stage locks, the config guard, the
+checks that a stage checkpoint matches the config, and reuse of another run's outputs.
+
+    <out>/config.json                      the full config of the run
+    <out>/data/                            Minari datasets + index.json (collect)
+    <out>/seed_<s>/<stage>.safetensors     each stage's checkpoint, .json metadata beside it
+    <out>/seed_<s>/<stage>.state.safetensors   the resumable state of a stage in progress
+    <out>/tb/                              TensorBoard logs
+    <out>/results.json, report.md, results.csv   (evaluate)
+
+Nothing here knows a method: the stages (`pipeline`, `methods/`) call it.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import torch
+
+from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, read_meta
+from metadiffuser.config import RUNTIME_KEYS, Config, config_from_json
+from metadiffuser.data.episodes import DatasetError
+from metadiffuser.data.storage import read_index
+from metadiffuser.envs import TaskFamily, get_family
+from metadiffuser.resume import StageLock, TrainRuntime, clear_state
+from metadiffuser.runtime import resolve_device, tb_writer
+
+CONTEXT_SECTIONS = ("data", "context")
+
+
+class RunDir:
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.json"
+
+    @property
+    def data(self) -> Path:
+        return self.root / "data"
+
+    def seed_dir(self, seed: int) -> Path:
+        return self.root / f"seed_{seed}"
+
+    def ckpt(self, seed: int, name: str) -> Path:
+        """A stage checkpoint: context, diffusion (the plan generator, CVAE included), prompt_dt."""
+        return self.seed_dir(seed) / f"{name}.safetensors"
+
+    def context_ckpt(self, seed: int) -> Path:
+        return self.ckpt(seed, "context")
+
+    def state(self, seed: int, stage: str) -> Path:
+        """The periodic training state of a stage in progress (removed when the stage is done)."""
+        return self.seed_dir(seed) / f"{stage}.state.safetensors"
+
+    def tb(self, name: str) -> Path:
+        return self.root / "tb" / name
+
+    def timings(self, tag: str = "") -> Path:
+        return self.root / f"timings{'-' + tag if tag else ''}.json"
+
+    def results(self, tag: str = "") -> tuple[Path, Path, Path]:
+        suffix = f"-{tag}" if tag else ""
+        return self.root / f"results{suffix}.json", self.root / f"report{suffix}.md", self.root / f"results{suffix}.csv"
+
+
+def locked(kind: str):
+    """Run a stage under a StageLock: one process per (run, stage, seed or tag) at a time."""
+
+    def deco(fn):
+        @functools.wraps(fn)
+        def wrapper(cfg, run, *args, **kwargs):
+            if kind == "collect":
+                path = run.root / "collect.lock"
+            elif kind == "evaluate":
+                tag = kwargs.get("tag", args[0] if args else "")
+                path = run.root / f"evaluate{'-' + tag if tag else ''}.lock"
+            else:
+                path = run.seed_dir(kwargs.get("seed", args[0] if args else None)) / f"{kind}.lock"
+            with StageLock(path, f"{kind} of {run.root}"):
+                return fn(cfg, run, *args, **kwargs)
+
+        return wrapper
+
+    return deco
+
+
+def config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
+    """'section.key: checkpoint A, config B' for every leaf that differs."""
+    out = []
+    for key in sorted(set(stored) | set(current)):
+        a, b = stored.get(key, "<absent>"), current.get(key, "<absent>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_diff(a, b, f"{prefix}{key}.")
+        elif json.dumps(a) != json.dumps(b):
+            out.append(f"{prefix}{key}: checkpoint {a!r}, config {b!r}")
+    return out
+
+
+def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[str, ...]):
+    """load_checkpoint, with the fields that differ named when the config does not match."""
+    try:
+        return load_checkpoint(path, kind, cfg.section_hash(*sections))
+    except CheckpointError as e:
+        if "another config" not in str(e):
+            raise
+        meta = read_meta(path)
+        stored = meta.get("sections") or {n: meta[n] for n in sections if n in meta}
+        current = {n: json.loads(json.dumps(cfg.section(n))) for n in stored}
+        diff = config_diff(stored, current) or [f"env or a section not recorded in the checkpoint ({', '.join(sections)})"]
+        raise CheckpointError(f"{path} was trained with another config; it differs in {'; '.join(diff)}") from None
+
+
+def stage_meta(kind: str, cfg: Config, seed: int, family: TaskFamily, sections: tuple[str, ...], config_hash: str, t0: float, **extra) -> dict:
+    """The JSON metadata every stage checkpoint carries: what made it, and with which config
+    (`config_hash` = `cfg.section_hash(*sections)`, which the stage already computed)."""
+    return {
+        "kind": kind,
+        "config_hash": config_hash,
+        "env": cfg.env,
+        "seed": seed,
+        "obs_dim": family.obs_dim,
+        "act_dim": family.act_dim,
+        **extra,
+        "sections": {n: cfg.section(n) for n in sections},
+        "train_seconds": time.time() - t0,
+    }
+
+
+def is_done(ckpt: Path, kind: str, cfg: Config, sections: tuple[str, ...], force: bool) -> bool:
+    """True if `ckpt` exists and was made with this config; a checkpoint of another config is
+    never silently overwritten (the run directory's config guard normally stops that earlier)."""
+    if force or not ckpt.exists():
+        return False
+    try:
+        load_stage_checkpoint(cfg, ckpt, kind, sections)
+        return True
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}. Use another --out, or --force to replace it") from None
+
+
+def hash_if_pending(cfg: Config, ckpt: Path, kind: str, sections: tuple[str, ...], force: bool, log, label: str) -> str | None:
+    """The config hash a stage trains with, or None (and a log line) when `ckpt` already holds
+    this config's result."""
+    if is_done(ckpt, kind, cfg, sections, force):
+        log(f"[{label}] {ckpt} matches the config; skipping")
+        return None
+    return cfg.section_hash(*sections)
+
+
+@contextmanager
+def training(cfg: Config, run: RunDir, seed: int, stage: str, section_hash: str, generator: torch.Generator, force: bool, progress: bool) -> Iterator[TrainRuntime]:
+    """The runtime of one stage's training: its TensorBoard writer (closed afterwards) and its
+    resumable state, started afresh with `force` and removed only when the body finished (it
+    writes the stage's checkpoint), so a failure leaves the state to resume from."""
+    state = run.state(seed, stage)
+    if force:
+        clear_state(state)
+    writer = tb_writer(run.tb(f"seed_{seed}/{stage}"))
+    try:
+        yield TrainRuntime(generator, resolve_device(cfg.device), writer, progress, state, section_hash, cfg.save_every)
+    finally:
+        writer.close()
+    clear_state(state)
+
+
+def save_config(run: RunDir, cfg: Config, force: bool = False) -> None:
+    """Write config.json; refuses to replace the config of an existing run with a different one."""
+    if run.config.exists() and not force:
+        a, b = load_config(run).to_json(), cfg.to_json()
+        diff = [k for k in a if a[k] != b[k] and k not in RUNTIME_KEYS]
+        if diff:
+            raise ValueError(
+                f"{run.root} already holds a run with another config (differs in: {', '.join(diff)}); "
+                "use a new --out, `evaluate --tag` for planner settings, or --force to overwrite"
+            )
+    atomic_write_text(run.config, json.dumps(cfg.to_json(), indent=2))
+
+
+def load_config(run: RunDir) -> Config:
+    if not run.config.exists():
+        raise FileNotFoundError(f"no config.json in {run.root}: start the run with `metadiffuser run` or `metadiffuser collect`")
+    return config_from_json(json.loads(run.config.read_text()))
+
+
+def family_of(cfg: Config) -> TaskFamily:
+    """The config's task family, using `data.experts_dir` for its experts when one is given."""
+    family = get_family(cfg.env)
+    if cfg.data.experts_dir:
+        family.use_experts_from(Path(cfg.data.experts_dir))
+    return family
+
+
+def collection_settings(cfg: Config, family: TaskFamily) -> dict:
+    """What a collection depends on, as it reads back from the data index (JSON: tuples become
+    lists), so comparing it with a stored index finds matching data instead of re-collecting."""
+    return json.loads(json.dumps({"family": family.describe(), "data": cfg.section("data")}))
+
+
+def check_data(run: RunDir) -> None:
+    if read_index(run.data) is None:
+        raise DatasetError(f"no datasets in {run.data}; run `metadiffuser collect --out {run.root}` first")
+
+
+def reuse_from(src: Path, run: RunDir, cfg: Config, log=print) -> None:
+    """Copy another run's datasets and context models into `run` where they match this config
+    (data: same collection settings; context: same data + context hash), so that e.g. a
+    UDiffuser or ablation run trains only what differs."""
+    src_run = RunDir(src)
+    if not src_run.config.exists():
+        raise FileNotFoundError(f"--reuse {src}: no run there (no config.json)")
+    index = read_index(src_run.data)
+    if index is not None and index.get("settings") == collection_settings(cfg, family_of(cfg)) and read_index(run.data) is None:
+        shutil.copytree(src_run.data, run.data, dirs_exist_ok=True)
+        log(f"[reuse] datasets from {src_run.data}")
+    h = cfg.section_hash(*CONTEXT_SECTIONS)
+    for seed in cfg.seeds:
+        ckpt = src_run.context_ckpt(seed)
+        if ckpt.exists() and not run.context_ckpt(seed).exists():
+            try:
+                load_checkpoint(ckpt, "context", h)
+            except CheckpointError:
+                continue
+            run.seed_dir(seed).mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ckpt, run.context_ckpt(seed))
+            shutil.copy2(ckpt.with_suffix(".json"), run.context_ckpt(seed).with_suffix(".json"))
+            log(f"[reuse] context model of seed {seed} from {ckpt}")

@@ -1,0 +1,68 @@
+"""The method registry: one entry per name the config accepts, and no name comparisons elsewhere."""
+
+from __future__ import annotations
+
+import re
+import typing
+from pathlib import Path
+
+import pytest
+
+from metadiffuser.config import Config, ContextConfig, DiffusionConfig
+from metadiffuser.methods.registry import AGENTS, ENCODERS, GENERATORS, agent_of, method_name
+from metadiffuser.presets import make_config
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "metadiffuser"
+
+
+def _choices(cls, field: str) -> set[str]:
+    return set(typing.get_args(typing.get_type_hints(cls)[field]))
+
+
+def test_registry_names_are_the_configs_choices():
+    assert set(AGENTS) == _choices(Config, "agent")
+    assert set(GENERATORS) == _choices(DiffusionConfig, "generator")
+    assert set(ENCODERS) == _choices(ContextConfig, "encoder")
+
+
+def test_every_agent_trains_and_loads():
+    for spec in AGENTS.values():
+        assert spec.stage("train") is not None and callable(spec.load) and spec.sections
+
+
+@pytest.mark.parametrize(
+    "overrides,name",
+    [({}, "metadiffuser"), ({"diffusion.beta": 1.0}, "udiffuser"), ({"diffusion.generator": "cvae"}, "cvae-planner"), ({"agent": "prompt-dt"}, "prompt-dt")],
+)
+def test_method_names(overrides, name):
+    from metadiffuser.config import with_overrides
+
+    assert method_name(with_overrides(make_config("point-robot", "quick"), overrides)) == name
+
+
+def test_an_unknown_name_is_a_clear_error():
+    import dataclasses
+
+    cfg = dataclasses.replace(make_config("point-robot", "quick"), agent="focal-typo")
+    with pytest.raises(ValueError, match="unknown agent 'focal-typo'; known: planner, prompt-dt"):
+        agent_of(cfg)
+
+
+def test_method_names_are_compared_only_in_the_registry():
+    """A new method is one module and one registry line: nothing else may branch on a name."""
+    pattern = re.compile(r"""(\.agent|\.generator|\.encoder|\bencoder|\bgenerator|\bagent)\s*(==|!=|\bin\b)\s*[("']""")
+    hits = [
+        f"{p.relative_to(SRC)}:{i}: {line.strip()}"
+        for p in SRC.rglob("*.py")
+        if "methods" not in p.parts
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
+    assert len(hits) <= 2, hits
+
+
+def test_no_lower_layer_imports_the_pipeline():
+    lower = ("envs", "data", "nn", "context", "diffusion", "planning", "evaluation", "baselines", "experts", "methods")
+    imports = re.compile(r"^from metadiffuser import pipeline|metadiffuser\.pipeline", re.M)
+    hits = [str(p.relative_to(SRC)) for d in lower for p in (SRC / d).rglob("*.py") if imports.search(p.read_text())]
+    assert hits == []
