@@ -4,6 +4,7 @@ tasks that differ only in reward."""
 
 import math
 
+import pytest
 import torch
 
 from metadiffuser.config import ContextConfig
@@ -51,7 +52,7 @@ def test_negatives_share_the_anchors_state_action():
 
 
 def test_encoder_interface_and_unit_norm():
-    model = ContextModel(2, 2, h=3, z_dim=8, enc_hidden=16, model_hidden=16, encoder="corro")
+    model = ContextModel(2, 2, h=3, z_dim=8, enc_hidden=16, model_hidden=16, encoder=CorroEncoder)
     z = model.encode(torch.randn(5, 4, 3, 7))
     assert z.shape == (5, 8) and torch.allclose(z.norm(dim=-1), torch.ones(5), atol=1e-5)
 
@@ -67,10 +68,13 @@ def test_contrastive_training_separates_reward_tasks():
         trans.append(tr.numpy())
         wins.append(tr[:398].unfold(0, 2, 1).permute(0, 2, 1).contiguous().numpy())
     cfg = ContextConfig(encoder="corro", h=2, z_dim=8, enc_hidden=32, model_hidden=32, max_windows=4, batch_tasks=32, steps=150, lr=3e-3)
-    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, TrainRuntime(torch.Generator().manual_seed(1), torch.device("cpu"), progress=False))
+    rt = TrainRuntime(torch.Generator().manual_seed(1), torch.device("cpu"), progress=False)
+    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, encoder=CorroEncoder, contrastive=True)
     with torch.no_grad():
         z = torch.stack([model.encode(torch.from_numpy(w[None, i * 20 : i * 20 + 8])) for w in wins for i in range(2)]).squeeze(1)
     sim = z @ z.T
     same = torch.stack([sim[2 * t, 2 * t + 1] for t in range(4)]).mean()
     other = torch.stack([sim[2 * t, 2 * u] for t in range(4) for u in range(4) if t != u]).mean()
     assert same > 0.9 and other < 0.5
+    with pytest.raises(ValueError, match="needs a CorroEncoder"):  # InfoNCE needs per-transition embeddings
+        pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, contrastive=True)
