@@ -176,7 +176,9 @@ def test_healthy_shaping_ends_training_episodes_on_a_fall_and_pays_for_health():
     for env in (plain, shaped):
         env.reset()
     rng = np.random.default_rng(0)
-    for t in range(200):
+    steps = 0
+    for _ in range(200):
+        steps += 1
         a = rng.uniform(-1, 1, family.act_dim)
         _, r0, term0, _, _ = plain.step(a)
         _, r1, term1, _, _ = shaped.step(a)
@@ -184,6 +186,6 @@ def test_healthy_shaping_ends_training_episodes_on_a_fall_and_pays_for_health():
         assert not term0 and r1 == pytest.approx(r0 + float(healthy)) and term1 == (not healthy)
         if term1:
             break
-    assert term1 and t < 199  # random actions topple it, and the shaped episode ends there
+    assert term1 and steps < 200  # random actions topple it, and the shaped episode ends there
     with pytest.raises(ValueError, match="train_shaping"):
         ExpertConfig(train_shaping="alive")
