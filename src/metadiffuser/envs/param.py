@@ -89,6 +89,12 @@ class _ParamFamily(MujocoFamily):
         return float(np.mean(np.asarray(params)[1:n]))
 
 
+def _walker_prepare_model(self, env: SimEnv) -> None:
+    """The original right-foot friction 0.9 (Gymnasium's v5 Walker asset makes both feet 1.9)."""
+    _ParamFamily.prepare_model(self, env)
+    env.model.geom("foot_geom").friction[0] = 0.9
+
+
 class _CorroObservation:
     """CORRO's -Param observation: the full qpos (absolute x included) and qvel, unclipped."""
 
@@ -128,9 +134,7 @@ class WalkerParamFamily(_CorroObservation, _ParamFamily):
     fields = ("body_mass", "geom_friction")
     min_height = 0.5
 
-    def prepare_model(self, env: SimEnv) -> None:
-        super().prepare_model(env)
-        env.model.geom("foot_geom").friction[0] = 0.9
+    prepare_model = _walker_prepare_model
 
     def terminated(self, env: SimEnv, gym_terminated: bool) -> bool:
         return bool(env.unwrapped.data.qpos[1] <= self.min_height)
@@ -159,6 +163,4 @@ class WalkerParamPearlFamily(_ParamFamily):
     act_dim = 6
     shapes = WALKER_SHAPES
 
-    def prepare_model(self, env: SimEnv) -> None:
-        super().prepare_model(env)
-        env.model.geom("foot_geom").friction[0] = 0.9
+    prepare_model = _walker_prepare_model

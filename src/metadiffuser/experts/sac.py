@@ -15,8 +15,8 @@ snapshot of the same training at about half its return gives the medium data.
 Nothing is pickled: the training state is tensors in safetensors plus JSON, so an interrupted
 run continues from its last checkpoint (the env restarts a fresh episode there).
 
-Backends: `sbx` (JAX, `pip install sbx-rl`) runs the same SAC about twice as fast on one CPU
-core as `sb3` (bench/sac_speed.py); both share SB3's replay buffer and learn loop, and both
+Backends: `sbx` (JAX, `pip install sbx-rl`) ran the same SAC 1.3x as fast on one CPU core as
+`sb3` here (bench/sac_speed.py: 187 vs 142 env steps/s on Hopper-Param); both share SB3's replay buffer and learn loop, and both
 export the same plain torch actor, so shipped experts load without either library.
 """
 
@@ -41,7 +41,7 @@ from metadiffuser.envs import get_family
 from metadiffuser.envs.base import Task
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.experts.actor import SquashedGaussianActor, save_actor
-from metadiffuser.experts.train_state import load_train_state, save_train_state
+from metadiffuser.experts.train_state import backend, load_train_state, save_train_state
 from metadiffuser.resume import StopRequest
 from metadiffuser.runtime import resolve_device, tb_writer
 
@@ -177,12 +177,7 @@ def evaluate_policy(family: MujocoFamily, policy, seed: int = 777) -> float:
 
 
 def _snapshot(model, family: MujocoFamily, cfg: ExpertConfig) -> SquashedGaussianActor:
-    dims = (family.obs_dim + family.feature_dim, family.act_dim, cfg.hidden)
-    if cfg.backend == "sbx":
-        from metadiffuser.experts.sbx_backend import actor_from_sbx
-
-        return actor_from_sbx(model, *dims).eval()
-    return SquashedGaussianActor.from_sb3(model.actor, *dims).eval()
+    return backend(cfg.backend).actor(model, family.obs_dim + family.feature_dim, family.act_dim, cfg.hidden).eval()
 
 
 def make_model(cfg: ExpertConfig, env: gym.Env, device: str | torch.device):
@@ -198,18 +193,7 @@ def make_model(cfg: ExpertConfig, env: gym.Env, device: str | torch.device):
         seed=cfg.seed,
         verbose=0,
     )
-    if cfg.backend == "sbx":
-        from metadiffuser.experts.sbx_backend import limit_threads
-
-        limit_threads(cfg.threads)
-        try:
-            from sbx import SAC
-        except ImportError as e:
-            raise ImportError("the sbx backend needs `pip install sbx-rl` (or choose --backend sb3)") from e
-        return SAC("MlpPolicy", env, **kwargs)
-    from stable_baselines3 import SAC as SB3SAC
-
-    return SB3SAC("MlpPolicy", env, device=device, **kwargs)
+    return backend(cfg.backend).make(env, device, cfg.threads, **kwargs)
 
 
 def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True) -> Path:

@@ -51,7 +51,7 @@ def state_tensors(model) -> dict[str, torch.Tensor]:
     return out
 
 
-def load_state_tensors(model, tensors: dict[str, torch.Tensor]) -> None:
+def load_state_tensors(model, tensors: dict[str, torch.Tensor], groups: dict | None = None) -> None:
     """Put saved leaves into the model's state trees; a missing leaf is a clear error."""
     import jax
     import jax.numpy as jnp
@@ -67,6 +67,15 @@ def load_state_tensors(model, tensors: dict[str, torch.Tensor]) -> None:
             new.append(jnp.asarray(tensors[key].numpy().astype(np.asarray(leaf).dtype)))
         restored[name] = jax.tree_util.tree_unflatten(treedef, new)
     _set_states(model, restored)
+
+
+def make(env, device, threads: int, **kwargs):
+    limit_threads(threads)
+    try:
+        from sbx import SAC
+    except ImportError as e:
+        raise ImportError("the sbx backend needs `pip install sbx-rl` (or choose --backend sb3)") from e
+    return SAC("MlpPolicy", env, **kwargs)  # JAX places itself; `device` is SB3's
 
 
 def actor_from_sbx(model, in_dim: int, act_dim: int, hidden: tuple[int, ...]) -> SquashedGaussianActor:

@@ -1,14 +1,19 @@
-"""The SAC expert's resumable training state: weights, optimiser states and the replay buffer as
-safetensors tensors + JSON (nothing pickled), for either backend."""
+"""The SAC libraries behind the expert trainer (`Backend`: SB3 here, SBX in sbx_backend.py) and the
+resumable training state (weights, optimiser states and the replay buffer as safetensors tensors +
+JSON, nothing pickled) of either."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from metadiffuser.checkpoint import load_checkpoint, save_checkpoint
+from metadiffuser.experts.actor import SquashedGaussianActor
 from metadiffuser.resume import load_optimizer, optimizer_tensors
 
 
@@ -32,14 +37,37 @@ def _load_sb3_tensors(model, tensors: dict[str, torch.Tensor], groups: dict) -> 
         model.log_ent_coef.copy_(tensors["log_ent_coef"])
 
 
-def save_train_state(path: Path, model, cfg) -> None:
-    groups: dict[str, list] = {}
-    if cfg.backend == "sbx":
-        from metadiffuser.experts.sbx_backend import state_tensors
+def _make_sb3(env, device, threads: int, **kwargs):
+    from stable_baselines3 import SAC
 
-        tensors = state_tensors(model)
-    else:
-        tensors, groups = _sb3_tensors(model)
+    return SAC("MlpPolicy", env, device=device, **kwargs)
+
+
+def _sb3_actor(model, in_dim: int, act_dim: int, hidden: tuple[int, ...]) -> SquashedGaussianActor:
+    return SquashedGaussianActor.from_sb3(model.actor, in_dim, act_dim, hidden)
+
+
+@dataclass(frozen=True)
+class Backend:
+    """What differs between the SAC libraries: building the model, exporting its actor, and its state."""
+
+    make: Callable[..., Any]  # (env, device, threads, **SAC kwargs) -> model
+    actor: Callable[..., SquashedGaussianActor]  # (model, in_dim, act_dim, hidden) -> the plain actor
+    state: Callable[[Any], tuple[dict[str, torch.Tensor], dict]]  # model -> (tensors, optimiser param groups)
+    load_state: Callable[[Any, dict[str, torch.Tensor], dict], None]
+
+
+def backend(name: str) -> Backend:
+    if name == "sbx":
+        from metadiffuser.experts import sbx_backend
+
+        # JAX keeps its optimiser state inside the pytrees: no param groups
+        return Backend(sbx_backend.make, sbx_backend.actor_from_sbx, lambda m: (sbx_backend.state_tensors(m), {}), sbx_backend.load_state_tensors)
+    return Backend(_make_sb3, _sb3_actor, _sb3_tensors, _load_sb3_tensors)
+
+
+def save_train_state(path: Path, model, cfg) -> None:
+    tensors, groups = backend(cfg.backend).state(model)
     rb = model.replay_buffer
     n = rb.buffer_size if rb.full else rb.pos
     for f in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
@@ -63,12 +91,7 @@ def load_train_state(path: Path, model, cfg) -> int:
     tensors, meta = load_checkpoint(path, "sac-train-state")
     if config_identity(meta["config"]) != cfg.identity():
         raise ValueError(f"{path} was written by another expert config; use another --out or the same settings")
-    if cfg.backend == "sbx":
-        from metadiffuser.experts.sbx_backend import load_state_tensors
-
-        load_state_tensors(model, tensors)
-    else:
-        _load_sb3_tensors(model, tensors, meta["param_groups"])
+    backend(cfg.backend).load_state(model, tensors, meta["param_groups"])
     rb = model.replay_buffer
     for f in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
         arr = tensors[f"replay.{f}"].numpy()
