@@ -69,7 +69,7 @@ def test_contrastive_training_separates_reward_tasks():
         wins.append(tr[:398].unfold(0, 2, 1).permute(0, 2, 1).contiguous().numpy())
     cfg = ContextConfig(encoder="corro", h=2, z_dim=8, enc_hidden=32, model_hidden=32, max_windows=4, batch_tasks=32, steps=150, lr=3e-3)
     rt = TrainRuntime(torch.Generator().manual_seed(1), torch.device("cpu"), progress=False)
-    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, encoder=CorroEncoder, contrastive=True)
+    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, encoder=CorroEncoder, objective="contrastive")
     with torch.no_grad():
         z = torch.stack([model.encode(torch.from_numpy(w[None, i * 20 : i * 20 + 8])) for w in wins for i in range(2)]).squeeze(1)
     sim = z @ z.T
@@ -77,4 +77,4 @@ def test_contrastive_training_separates_reward_tasks():
     other = torch.stack([sim[2 * t, 2 * u] for t in range(4) for u in range(4) if t != u]).mean()
     assert same > 0.9 and other < 0.5
     with pytest.raises(ValueError, match="needs a CorroEncoder"):  # InfoNCE needs per-transition embeddings
-        pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, contrastive=True)
+        pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, objective="contrastive")

@@ -72,11 +72,11 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     z = agent.contexts(warm, torch.Generator())
     goals = torch.from_numpy(np.stack([t.params for t in family.test_tasks()]).astype(np.float32))
     assert torch.equal(z[:, :2], goals) and z[:, 2:].abs().sum() == 0
-    assert "| Ours+CORRO |" in (out / "representation.md").read_text()
+    assert "| Ours+CORRO |" in (out / "representation.md").read_text() and "| CORRO |" in (out / "representation.md").read_text()
     # rows of a warm-start quality that was not evaluated are left out, not failed
     assert main(["experiment", "warm-start", "--out", str(out), *FAST]) == 0
     ws = (out / "warm-start.md").read_text()
-    assert "| Prompt-DT expert |" in ws and "| MetaDiffuser expert |" in ws and "random |" not in ws
+    assert "| Prompt-DT expert |" in ws and "| MetaDiffuser expert |" in ws and "| CORRO expert |" in ws and "random |" not in ws
     assert load_config(RunDir(out / "ours-corro")).context.encoder == "corro"
 
 
@@ -88,13 +88,16 @@ def test_prompt_dt_run_serves_main_and_warm_start(tmp_path, capsys):
     assert main(["experiment", "main", "--out", str(out), *flags]) == 0
     assert main(["experiment", "warm-start", "--out", str(out), *flags]) == 0
     log = capsys.readouterr().out
-    assert log.count("[train] prompt-dt seed 0") == 1
+    assert log.count("[train] prompt-dt seed 0") == 1 and log.count("[train] corro seed 0") == 1  # one run serves both tables
     table = (out / "warm-start.md").read_text()
-    for row in ("Prompt-DT expert", "Prompt-DT random", "MetaDiffuser medium"):
+    for row in ("Prompt-DT expert", "Prompt-DT random", "MetaDiffuser medium", "CORRO medium"):
         assert f"| {row} |" in table
     recs = json.loads((out / "prompt-dt" / "results.json").read_text())
     assert {r["method"] for r in recs} == {"prompt-dt"} and {r["warm_start"] for r in recs} == {"expert", "medium", "random"}
-    assert "| Prompt-DT |" in (out / "main.md").read_text()
+    main_md = (out / "main.md").read_text()
+    assert "| Prompt-DT |" in main_md and "| FOCAL |" in main_md and "| CORRO |" in main_md and "Not implemented" not in main_md
+    assert "MetaDiffuser >= FOCAL: " in main_md and "CORRO >= FOCAL: " in main_md
+    assert {r["method"] for r in json.loads((out / "focal" / "results.json").read_text())} == {"focal"}
     assert "MetaDiffuser >= Prompt-DT: " in (out / "main.md").read_text()
     assert "Prompt-DT expert -> Prompt-DT random loses more than" in table
 

@@ -32,7 +32,14 @@ def test_every_agent_trains_and_loads():
 
 @pytest.mark.parametrize(
     "overrides,name",
-    [({}, "metadiffuser"), ({"diffusion.beta": 1.0}, "udiffuser"), ({"diffusion.generator": "cvae"}, "cvae-planner"), ({"agent": "prompt-dt"}, "prompt-dt")],
+    [
+        ({}, "metadiffuser"),
+        ({"diffusion.beta": 1.0}, "udiffuser"),
+        ({"diffusion.generator": "cvae"}, "cvae-planner"),
+        ({"agent": "prompt-dt"}, "prompt-dt"),
+        ({"agent": "focal"}, "focal"),
+        ({"agent": "corro"}, "corro"),
+    ],
 )
 def test_method_names(overrides, name):
     from metadiffuser.config import with_overrides
@@ -43,8 +50,8 @@ def test_method_names(overrides, name):
 def test_an_unknown_name_is_a_clear_error():
     import dataclasses
 
-    cfg = dataclasses.replace(make_config("point-robot", "quick"), agent="focal-typo")
-    with pytest.raises(ValueError, match="unknown agent 'focal-typo'; known: planner, prompt-dt"):
+    cfg = dataclasses.replace(make_config("point-robot", "quick"), agent="focl")
+    with pytest.raises(ValueError, match="unknown agent 'focl'; known: corro, focal, planner, prompt-dt"):
         agent_of(cfg)
 
 

@@ -23,7 +23,7 @@ RUNTIME_KEYS = ("seeds", "threads", "workers", "device", "save_every")
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
 LATE_FIELDS: dict[str, dict] = {
     "data": {"experts_dir": ""},
-    "context": {"encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1},
+    "context": {"encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1},
     "diffusion": {"generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1},
 }
 
@@ -42,8 +42,9 @@ class DataConfig:
 @dataclass(frozen=True)
 class ContextConfig:
     # learned: the paper's E (eq. 1); gt: the task's true parameters as z (Ours+GT); corro: a
-    # CORRO-style contrastive encoder (Ours+CORRO), R and P then fit on its z
-    encoder: Literal["learned", "gt", "corro"] = "learned"
+    # CORRO-style contrastive encoder (Ours+CORRO); focal: FOCAL's distance-metric encoder of single
+    # transitions; with corro / focal, R and P then fit on its z
+    encoder: Literal["learned", "gt", "corro", "focal"] = "learned"
     h: int = 4  # transitions per context window
     z_dim: int = 64
     enc_hidden: int = 128
@@ -58,6 +59,10 @@ class ContextConfig:
     lr: float = 1e-3  # the paper's 2e-4 is for its 1000 epochs; the cpu budget needs faster steps
     corro_negatives: int = 16  # encoder = corro: relabelled negatives per anchor
     corro_temperature: float = 0.1
+    # encoder = focal (and the FOCAL agent): the distance metric loss beta / (||z_i - z_j||^power + eps)
+    focal_beta: float = 1.0
+    focal_power: float = 2.0
+    focal_eps: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -130,11 +135,37 @@ class PromptDTConfig:
 
 
 @dataclass(frozen=True)
+class TDConfig:
+    """The TD-learning baselines (agent = focal / corro): BRAC with value penalty on a context-
+    conditioned policy and twin critics, over z from a task encoder trained apart (FOCAL's DML or
+    CORRO's InfoNCE, `context.*`). The defaults are the cpu preset; `paper` takes FOCAL-ICLR's."""
+
+    train_qualities: tuple[str, ...] = ("expert",)  # training-task data the agent learns from (the paper's: expert)
+    hidden: int = 256
+    layers: int = 2
+    batch_size: int = 256
+    behavior_steps: int = 4000  # maximum-likelihood fit of the behaviour policy, before the TD steps
+    behavior_nll_beta: float = 0.5  # beta-NLL weighting of that fit (0: plain NLL)
+    steps: int = 20000  # actor-critic steps
+    lr: float = 3e-4
+    discount: float = 0.99
+    tau: float = 0.005  # target critics' soft update
+    alpha: float = 1.0  # weight of the divergence penalty (its start value when alpha_lr > 0)
+    alpha_lr: float = 0.0  # FOCAL's dual update of alpha towards target_divergence (0: alpha fixed)
+    target_divergence: float = 0.05
+    alpha_max: float = 2000.0
+    reward_scale: float = 1.0
+    z_bank: int = 64  # contexts per training task the agent is conditioned on
+    z_windows: int = 8  # windows per bank context
+
+
+@dataclass(frozen=True)
 class Config:
     env: str = "point-robot"
     preset: str = "cpu"
-    # planner: MetaDiffuser and its ablations / generators; prompt-dt: the Prompt-DT baseline
-    agent: Literal["planner", "prompt-dt"] = "planner"
+    # planner: MetaDiffuser and its ablations / generators; prompt-dt: the Prompt-DT baseline;
+    # focal / corro: the TD-learning baselines (BRAC on FOCAL's or CORRO's task encoder)
+    agent: Literal["planner", "prompt-dt", "focal", "corro"] = "planner"
     seeds: tuple[int, ...] = (0,)
     device: str = "cpu"  # "cpu", "cuda", "cuda:1", ... or "auto"
     threads: int = 0  # torch CPU threads (0: torch's default)
@@ -146,6 +177,7 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     prompt_dt: PromptDTConfig = field(default_factory=PromptDTConfig)
+    td: TDConfig = field(default_factory=TDConfig)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -179,6 +211,7 @@ def config_from_json(d: dict) -> Config:
             "planner": PlannerConfig,
             "eval": EvalConfig,
             "prompt_dt": PromptDTConfig,
+            "td": TDConfig,
         }
         kw = {}
         for name, value in data.items():

@@ -34,10 +34,11 @@ def context_data(cfg: Config, family: TaskFamily, by_q: dict, norms: TrajectoryN
     return context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
 
 
-def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device) -> tuple[ContextModel, TrajectoryNormalizers]:
+def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device, name: str = "context") -> tuple[ContextModel, TrajectoryNormalizers]:
+    """The context model in seed_<s>/<name>.safetensors (a TD agent's has its own name) and its normalisers."""
     from metadiffuser.methods.registry import encoder_of
 
-    tensors, meta = load_stage_checkpoint(cfg, run.context_ckpt(seed), "context", CONTEXT_SECTIONS)
+    tensors, meta = load_stage_checkpoint(cfg, run.ckpt(seed, name), "context", CONTEXT_SECTIONS)
     c = cfg.context
     model = ContextModel(meta["obs_dim"], meta["act_dim"], c.h, c.z_dim, c.enc_hidden, c.model_hidden, encoder_of(cfg).build)
     load_module(model, tensors, "model")

@@ -81,6 +81,11 @@ QUICK = {
     "prompt_dt.steps": 20,
     "prompt_dt.batch_size": 8,
     "prompt_dt.warmup_steps": 5,
+    "td.hidden": 16,
+    "td.batch_size": 32,
+    "td.behavior_steps": 10,
+    "td.steps": 20,
+    "td.z_bank": 4,
 }
 # 200- and 500-step families (MuJoCo, Meta-World): fewer episodes, and the family's h and H at tiny
 # width so that the real shapes are exercised
@@ -138,8 +143,32 @@ PAPER = {
     "prompt_dt.steps": 100_000,
     "prompt_dt.lr": 1e-4,
     "prompt_dt.warmup_steps": 10_000,
+    # FOCAL-ICLR's defaults (configs/default.py): 3 x 256 networks, batch 256, lr 3e-4, alpha from 500
+    # by its dual update towards a KL of 0.05 (at most 2000); per env below
+    "td.hidden": 256,
+    "td.layers": 3,
+    "td.behavior_steps": 50_000,
+    "td.alpha": 500.0,
+    "td.alpha_lr": 1.0,
+    "td.target_divergence": 0.05,
+    "td.alpha_max": 2000.0,
+    "td.reward_scale": 5.0,
+    "td.steps": 1_000_000,  # num_iterations 500 x num_train_steps_per_itr 2000
 }
 PAPER_MUJOCO = {"data.episodes_per_task": 50}
+# FOCAL-ICLR's per-env configs (configs/<env>.json): training steps = 500 iterations x
+# num_train_steps_per_itr, reward_scale, alpha_init / alpha_max where the env sets them
+PAPER_TD: dict[str, dict[str, Any]] = {
+    "point-robot": {"td.steps": 500_000, "td.reward_scale": 100.0},
+    "cheetah-vel": {"td.steps": 100_000, "td.alpha": 50.0, "td.alpha_max": 2000.0},
+    "cheetah-dir": {},
+    "ant-dir": {"td.steps": 2_000_000, "td.alpha": 1e6, "td.alpha_max": 5e6},
+    "hopper-param": {"td.steps": 2_000_000},
+    "walker-param": {"td.steps": 2_000_000, "td.alpha": 50.0, "td.alpha_max": 1e4},
+}
+PAPER_TD["point-robot-square"] = PAPER_TD["point-robot"]
+for _name in ("ant-dir", "hopper-param", "walker-param"):
+    PAPER_TD[f"{_name}-pearl"] = PAPER_TD[_name]
 
 
 def preset_layers(env: str, preset: str) -> list[dict]:
@@ -165,7 +194,7 @@ def preset_layers(env: str, preset: str) -> list[dict]:
         if family.learned_experts:  # MuJoCo
             return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + ([fs.overrides(CPU_DIFFUSION_STEPS)] if fs else [])
         return []  # Point-Robot: the schema's defaults are its cpu preset
-    return [PAPER] + ([PAPER_MUJOCO] if family.learned_experts else []) + ([fs.overrides()] if fs else [])
+    return [PAPER] + ([PAPER_MUJOCO] if family.learned_experts else []) + ([fs.overrides()] if fs else []) + [PAPER_TD.get(env, {})]
 
 
 def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:

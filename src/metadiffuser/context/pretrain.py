@@ -9,6 +9,7 @@ from torch import nn
 
 from metadiffuser.config import ContextConfig
 from metadiffuser.context.corro import CorroEncoder, RelabelModel, corro_losses
+from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.resume import TrainRuntime
@@ -28,13 +29,16 @@ def pretrain_context(
     rt: TrainRuntime,
     fixed_z: torch.Tensor | None = None,
     encoder: Callable[[int, int, int, int], nn.Module] | None = None,
-    contrastive: bool = False,
+    objective: str = "joint",
 ) -> ContextModel:
-    """Trains E, R, P jointly; with `rt.state_path`, checkpoints every `rt.save_every` steps and
-    resumes from there (bit-identical on CPU). With `fixed_z` [n_tasks, z_dim] (Ours+GT) the
-    contexts are given and only R and P learn. `encoder` builds E (see ContextModel); with
-    `contrastive` (Ours+CORRO) it learns by CORRO's InfoNCE alone and R, P learn on its
-    (detached) z."""
+    """Trains E, R, P; with `rt.state_path`, checkpoints every `rt.save_every` steps and resumes
+    from there (bit-identical on CPU). With `fixed_z` [n_tasks, z_dim] (Ours+GT) the contexts are
+    given and only R and P learn. `encoder` builds E (see ContextModel). `objective` says how E
+    learns: "joint" with R and P (eq. 1); "contrastive" by CORRO's InfoNCE alone, "metric" by
+    FOCAL's distance metric learning alone, R and P then learning on its (detached) z."""
+    if objective not in ("joint", "contrastive", "metric"):
+        raise ValueError(f"unknown context objective {objective!r}; choose joint, contrastive or metric")
+    contrastive = objective == "contrastive"
     generator, device = rt.generator, rt.device
     model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, encoder).to(device)
     modules: dict = {"model": model}
@@ -44,6 +48,8 @@ def pretrain_context(
             raise ValueError(f"contrastive pretraining needs a CorroEncoder (per-transition embeddings), got {type(model.encoder).__name__}")
         corro = model.encoder
         modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(device)
+    if objective == "metric" and not isinstance(model.encoder, FocalEncoder):
+        raise ValueError(f"metric pretraining needs a FocalEncoder (per-transition embeddings), got {type(model.encoder).__name__}")
     opt = torch.optim.Adam([p for m in modules.values() for p in m.parameters()], lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
     state = rt.state(modules, {"opt": opt})
@@ -61,6 +67,11 @@ def pretrain_context(
             losses = model.losses_from_z(model.encode(w).detach(), s, a, r, s2)
             extra = corro_losses(corro, modules["relabel"], tasks.to(device), tr, trans.n_tasks, cfg.corro_negatives, cfg.corro_temperature, generator)
             losses = {**losses, **extra, "total": losses["total"] + extra["nce"] + extra["relabel"]}
+        elif objective == "metric":
+            z = model.encode(w)
+            losses = model.losses_from_z(z.detach(), s, a, r, s2)
+            dml = distance_metric_loss(z, tasks.to(device), cfg.focal_beta, cfg.focal_power, cfg.focal_eps)
+            losses = {**losses, **dml, "total": losses["total"] + dml["dml"]}
         else:
             losses = model.losses(w, s, a, r, s2)
         opt.zero_grad(set_to_none=True)

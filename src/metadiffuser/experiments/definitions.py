@@ -29,6 +29,8 @@ class Arm:
 
 
 PROMPT_DT = {"agent": "prompt-dt"}
+FOCAL = {"agent": "focal"}
+CORRO = {"agent": "corro"}
 
 
 @dataclass(frozen=True)
@@ -80,22 +82,25 @@ EXPERIMENTS: dict[str, Experiment] = {
             "main",
             "Table 1: average test return, expert warm-start data",
             (
-                Arm("Prompt-DT", PROMPT_DT, run="prompt-dt"),
+                Arm("FOCAL", FOCAL, run="focal"),
                 Arm("CVAE-Planner", {"diffusion.generator": "cvae"}),
+                Arm("CORRO", CORRO, run="corro"),
+                Arm("Prompt-DT", PROMPT_DT, run="prompt-dt"),
                 Arm("MetaDiffuser"),
                 Arm("Oracle", oracle=True),
             ),
-            missing=("FOCAL", "CORRO"),
-            claims=above("MetaDiffuser", "Prompt-DT", "CVAE-Planner"),
+            claims=above("MetaDiffuser", "FOCAL", "CVAE-Planner", "CORRO", "Prompt-DT") + above("CORRO", "FOCAL"),
         ),
         Experiment(
             "warm-start",
             "warm-start",
             "Table 2: warm-start data quality at meta-test time",
             tuple(Arm(f"Prompt-DT {q}", PROMPT_DT, warm_start=q, run="prompt-dt") for q in ("expert", "medium", "random"))
+            + tuple(Arm(f"CORRO {q}", CORRO, warm_start=q, run="corro") for q in ("expert", "medium", "random"))
             + tuple(Arm(f"MetaDiffuser {q}", warm_start=q) for q in ("expert", "medium", "random")),
             claims=(
                 *(Claim("above", (f"MetaDiffuser {q}",), (f"Prompt-DT {q}",)) for q in ("expert", "medium", "random")),
+                *(Claim("above", (f"MetaDiffuser {q}",), (f"CORRO {q}",)) for q in ("expert", "medium", "random")),
                 Claim("drops-more", ("Prompt-DT expert", "Prompt-DT random"), ("MetaDiffuser expert", "MetaDiffuser random")),
             ),
         ),
@@ -103,9 +108,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             "representation",
             "representation",
             "Table 3: context representations",
-            (Arm("Ours"), Arm("Ours+CORRO", {"context.encoder": "corro"}), Arm("Ours+GT", {"context.encoder": "gt"})),
-            missing=("CORRO",),
-            claims=above("Ours+GT", "Ours", "Ours+CORRO") + above("Ours+CORRO", "Ours"),
+            (Arm("CORRO", CORRO, run="corro"), Arm("Ours"), Arm("Ours+CORRO", {"context.encoder": "corro"}), Arm("Ours+GT", {"context.encoder": "gt"})),
+            claims=above("Ours+GT", "Ours", "Ours+CORRO") + above("Ours+CORRO", "Ours") + above("Ours", "CORRO"),
         ),
         Experiment(
             "generative",

@@ -38,7 +38,13 @@ def _registry():
 
 @locked("pretrain")
 def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
-    ckpt = run.context_ckpt(seed)
+    pretrain_to(cfg, run, seed, "context", force, log, progress)
+
+
+def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log, progress: bool) -> None:
+    """Trains the context model of `cfg.context` (its encoder's objective) -> seed_<s>/<name>.safetensors;
+    the TD agents keep theirs under their own name, beside a planner's."""
+    ckpt = run.ckpt(seed, name)
     h = hash_if_pending(cfg, ckpt, "context", CONTEXT_SECTIONS, force, log, "pretrain")
     if h is None:
         return
@@ -48,8 +54,8 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print
     t0 = time.time()
     enc = _registry().encoder_of(cfg)
     fixed_z = gt_contexts(family, tasks, cfg.context.z_dim) if enc.ground_truth else None
-    with training(cfg, run, seed, "context", h, seed_everything(seed), force, progress) as rt:
-        model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, rt, fixed_z, enc.build, enc.contrastive)
+    with training(cfg, run, seed, name, h, seed_everything(seed), force, progress) as rt:
+        model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, rt, fixed_z, enc.build, enc.objective)
         meta = stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, t0, context=asdict(cfg.context))
         save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
     log(f"[pretrain] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")

@@ -23,7 +23,9 @@ Stage = Callable[..., None]
 class EncoderSpec:
     name: str
     build: Callable[[int, int, int, int], nn.Module]  # (row_dim, h, z_dim, hidden) -> E: windows -> z
-    contrastive: bool = False  # E learns by CORRO's InfoNCE; R and P learn on its detached z
+    # how E learns: "joint" with R and P (eq. 1); "contrastive" (CORRO's InfoNCE) or "metric" (FOCAL's
+    # distance metric learning) alone, R and P then learning on its detached z
+    objective: str = "joint"
     ground_truth: bool = False  # z is the task's true parameters; E is not used
 
 
