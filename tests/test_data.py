@@ -60,6 +60,27 @@ def test_terminated_episodes_continue_into_their_absorbing_state():
     assert plan_windows([_episode(6)], 4).shape[0] == 3  # truncated: inside only
 
 
+def test_terminated_episodes_teach_the_models_their_absorbing_rows():
+    """R and P's targets hold, per terminated episode, H - 1 rows (s_T, 0, r = 0, s_T): what plan
+    windows continue it with, so a falling plan scores no further reward. Truncated: none."""
+    from metadiffuser.data.normalizer import TrajectoryNormalizers
+    from metadiffuser.data.prepare import context_arrays
+    from metadiffuser.data.windows import absorbing_transitions
+    from metadiffuser.envs.base import Task
+
+    ep, cut = _episode(5), _episode(5, offset=100)
+    ep.terminations[-1], ep.truncations[-1] = True, False
+    rows = absorbing_transitions(ep, 3)
+    assert rows.shape == (3, 2 + 2 + 1 + 2)
+    assert np.array_equal(rows[:, :2], np.repeat(ep.observations[-1:], 3, 0)) and np.array_equal(rows[:, 5:], rows[:, :2])
+    assert np.all(rows[:, 2:5] == 0) and absorbing_transitions(cut, 3).shape == (0, 7)
+    ident = TrajectoryNormalizers(Normalizer(np.zeros(2), np.ones(2)), Normalizer(np.zeros(2), np.ones(2)), Normalizer(np.zeros(1), np.ones(1)))
+    task = Task("toy", 0, np.zeros(1))
+    _, trans = context_arrays([[TaskDataset(task, "expert", [ep, cut])]], ident, 2, 2, 2, absorbing=3)
+    assert trans.group(0).shape == (5 + 5 + 3, 7)
+    assert np.array_equal(trans.group(0)[-3:].numpy(), rows)
+
+
 def test_context_windows_are_consecutive_transitions():
     ep = _episode(5)
     w = context_windows([ep], 2)

@@ -89,3 +89,21 @@ def test_an_existing_run_is_not_overwritten_by_another_config(tmp_path, capsys):
     assert main(["collect", "--out", str(out), "--data.expert-noise", "0.05"]) == 2
     assert "another config" in capsys.readouterr().err
     assert (out / "config.json").read_text() == before
+
+
+def test_the_unet_return_model_is_trained_stored_and_steers(tmp_path):
+    """--context.reward-arch unet: the U-Net half is fit with the generator, lives in its checkpoint,
+    and is what the planner scores candidates and guides with."""
+    from metadiffuser.checkpoint import load_checkpoint
+    from metadiffuser.diffusion.guidance import WindowReturnGuide
+    from metadiffuser.loading import load_agent
+    from metadiffuser.runs import RunDir, load_config
+
+    out = tmp_path / "unet"
+    assert main(["run", "--preset", "quick", "--out", str(out), "--quiet", "--context.reward-arch", "unet", "--eval.warm_starts", "expert"]) == 0
+    tensors, _ = load_checkpoint(out / "seed_0" / "diffusion.safetensors", "diffusion")
+    assert any(k.startswith("window_reward.") for k in tensors)
+    run = RunDir(out)
+    agent = load_agent(load_config(run), run, 0, torch.device("cpu"))
+    assert isinstance(agent.planner.scorer, WindowReturnGuide) and agent.planner.window_return is not None
+    assert json.loads((out / "results.json").read_text())[0]["method"] == "metadiffuser"

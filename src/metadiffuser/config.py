@@ -23,7 +23,7 @@ RUNTIME_KEYS = ("seeds", "threads", "workers", "device", "save_every")
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
 LATE_FIELDS: dict[str, dict] = {
     "data": {"experts_dir": ""},
-    "context": {"encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1},
+    "context": {"encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1, "reward_arch": "mlp"},
     "diffusion": {"generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1},
 }
 
@@ -59,6 +59,10 @@ class ContextConfig:
     lr: float = 1e-3  # the paper's 2e-4 is for its 1000 epochs; the cpu budget needs faster steps
     corro_negatives: int = 16  # encoder = corro: relabelled negatives per anchor
     corro_temperature: float = 0.1
+    # the return model J(x, z) the dual guide climbs and candidates are ranked by: mlp, sum_t R(s_t, a_t, z)
+    # (R as trained in eq. 1); unet, the appendix's U-Net down-sampling half over the whole plan window,
+    # fit to window returns on the z bank (trained with the plan generator, stored in its checkpoint)
+    reward_arch: Literal["mlp", "unet"] = "mlp"
     # encoder = focal (and the FOCAL agent): the distance metric loss beta / (||z_i - z_j||^power + eps)
     focal_beta: float = 1.0
     focal_power: float = 2.0

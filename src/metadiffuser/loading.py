@@ -31,7 +31,7 @@ def context_data(cfg: Config, family: TaskFamily, by_q: dict, norms: TrajectoryN
     """Context windows (grouped per task and quality) and target transitions of the train tasks."""
     n_tasks = len(by_q["expert"])
     groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(n_tasks)]
-    return context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim)
+    return context_arrays(groups, norms, cfg.context.h, family.obs_dim, family.act_dim, absorbing=cfg.diffusion.horizon - 1)
 
 
 def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device, name: str = "context") -> tuple[ContextModel, TrajectoryNormalizers]:

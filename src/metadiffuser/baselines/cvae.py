@@ -16,7 +16,7 @@ from metadiffuser.config import DiffusionConfig, PlannerConfig
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
 from metadiffuser.data.prepare import Ragged
-from metadiffuser.diffusion.guidance import RewardGuide
+from metadiffuser.diffusion.guidance import return_guide
 from metadiffuser.diffusion.solvers import randn_on
 from metadiffuser.diffusion.train import loss_weights
 from metadiffuser.nn.mlp import MLP
@@ -100,11 +100,14 @@ class CVAEPlanner:
 
     conditional = True
 
-    def __init__(self, model: PlanCVAE, norms: TrajectoryNormalizers, context: ContextModel, cfg: PlannerConfig, obs_dim: int, act_dim: int):
+    def __init__(
+        self, model: PlanCVAE, norms: TrajectoryNormalizers, context: ContextModel, cfg: PlannerConfig, obs_dim: int, act_dim: int, window_return: nn.Module | None = None
+    ):
         self.model, self.norms, self.context, self.cfg = model, norms, context, cfg
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.device = next(model.parameters()).device
-        self.scorer = RewardGuide(context.reward, obs_dim)
+        self.window_return = window_return
+        self.scorer = return_guide(context.reward, obs_dim, window_return)
         self.guide = None
 
     def warm_level(self) -> None:
@@ -114,7 +117,7 @@ class CVAEPlanner:
         return 1
 
     def with_config(self, cfg: PlannerConfig) -> CVAEPlanner:
-        return CVAEPlanner(self.model, self.norms, self.context, cfg, self.obs_dim, self.act_dim)
+        return CVAEPlanner(self.model, self.norms, self.context, cfg, self.obs_dim, self.act_dim, self.window_return)
 
     @torch.no_grad()
     def plan(self, obs: np.ndarray, z: torch.Tensor, generator: torch.Generator | None = None, previous=None) -> tuple[torch.Tensor, torch.Tensor]:

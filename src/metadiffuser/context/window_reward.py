@@ -2,18 +2,24 @@
 window, with the context embedding added in every residual block, and a final linear layer to
 a scalar, the window's return J(x, z).
 
-The library's default R is a per-transition MLP (J = sum_t R(s_t, a_t, z)); this module exists
-to measure that choice against the paper's (`bench/reward_arch.py`).
+The library's default R is a per-transition MLP (J = sum_t R(s_t, a_t, z)); `--context.reward-arch
+unet` uses this model instead (bench/reward_arch.py measures the two on held-out tasks).
 """
 
 from __future__ import annotations
 
 from typing import cast
 
+import numpy as np
 import torch
 from torch import nn
 
+from metadiffuser.data.episodes import TaskDataset
+from metadiffuser.data.normalizer import TrajectoryNormalizers
+from metadiffuser.data.prepare import Ragged, normalize_transitions
+from metadiffuser.data.windows import context_windows
 from metadiffuser.nn.temporal_unet import ResidualTemporalBlock
+from metadiffuser.resume import TrainRuntime
 
 
 class WindowReturnModel(nn.Module):
@@ -47,3 +53,37 @@ class WindowReturnModel(nn.Module):
         for res1, res2, down in cast("list[tuple[nn.Module, nn.Module, nn.Module]]", self.blocks):
             h = down(res2(res1(h, emb), emb))
         return self.out(h.flatten(1)).squeeze(-1)
+
+
+def return_windows(datasets_per_task: list[list[TaskDataset]], norms: TrajectoryNormalizers, horizon: int, obs_dim: int, act_dim: int) -> Ragged:
+    """Per task: its H-step windows [M, H, obs_dim + act_dim + 1], normalised (s_t, a_t) rows with
+    the row's normalised reward last; a window's return is the sum of that column."""
+    out = []
+    for group in datasets_per_task:
+        w = normalize_transitions(context_windows([e for ds in group for e in ds.episodes], horizon), norms, obs_dim, act_dim)
+        out.append(np.ascontiguousarray(w[..., : obs_dim + act_dim + 1]))
+    return Ragged.from_list(out)
+
+
+def train_window_return(model: WindowReturnModel, windows: Ragged, z_bank: torch.Tensor, steps: int, lr: float, batch_size: int, rt: TrainRuntime) -> WindowReturnModel:
+    """Least squares on window returns; each window's z is a random entry of its task's bank row
+    (as the plan generator sees them). Resumable like every stage."""
+    if z_bank.shape[0] != windows.n_tasks:
+        raise ValueError(f"z bank has {z_bank.shape[0]} tasks but the return windows have {windows.n_tasks}")
+    generator, device = rt.generator, rt.device
+    model = model.to(device).train()
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    state = rt.state({"window_reward": model}, {"opt": opt})
+
+    def step_fn(step: int) -> dict[str, torch.Tensor]:
+        tasks = torch.randint(0, windows.n_tasks, (batch_size,), generator=generator)
+        w = windows.sample(tasks, 1, generator)[:, 0].to(device)
+        z = z_bank[tasks, torch.randint(0, z_bank.shape[1], (batch_size,), generator=generator)].to(device)
+        loss = (model(w[..., :-1], z) - w[..., -1].sum(-1)).pow(2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return {"return_loss": loss.detach()}
+
+    rt.loop("train window return", steps, step_fn, state, "window_reward")
+    return model.eval()

@@ -9,7 +9,7 @@ import torch
 
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import TrajectoryNormalizers
-from metadiffuser.data.windows import context_windows, plan_windows, transitions
+from metadiffuser.data.windows import absorbing_transitions, context_windows, plan_windows, transitions
 
 
 def fit_normalizers(datasets: list[TaskDataset]) -> TrajectoryNormalizers:
@@ -66,19 +66,22 @@ class Ragged:
         return self.flat[idx]
 
 
-def context_arrays(datasets_per_task: list[list[TaskDataset]], norms, h: int, obs_dim: int, act_dim: int) -> tuple[Ragged, Ragged]:
+def context_arrays(datasets_per_task: list[list[TaskDataset]], norms, h: int, obs_dim: int, act_dim: int, absorbing: int = 0) -> tuple[Ragged, Ragged]:
     """(windows, transitions) of the given qualities of each task.
 
     Windows are grouped per (task, quality), group index task * Q + q, so that a context can be
     drawn from one quality alone, as at meta-test time where all warm-start data of a task is of
-    one quality. Transitions (the targets z must explain) are pooled per task.
+    one quality. Transitions (the targets z must explain) are pooled per task; each terminated
+    episode adds `absorbing` absorbing rows to them (windows.absorbing_transitions), as many as
+    a plan window can run past its end (H - 1).
     """
     wins, trs = [], []
     for group in datasets_per_task:
         for ds in group:
             wins.append(normalize_transitions(context_windows(ds.episodes, h), norms, obs_dim, act_dim))
         eps = [e for ds in group for e in ds.episodes]
-        trs.append(normalize_transitions(np.concatenate([transitions(e) for e in eps]), norms, obs_dim, act_dim))
+        rows = [transitions(e) for e in eps] + [absorbing_transitions(e, absorbing) for e in eps]
+        trs.append(normalize_transitions(np.concatenate(rows), norms, obs_dim, act_dim))
     return Ragged.from_list(wins), Ragged.from_list(trs)
 
 

@@ -50,6 +50,18 @@ def transitions(ep: Episode) -> np.ndarray:
     return np.concatenate([ep.observations[:-1], ep.actions, ep.rewards[:, None], ep.observations[1:]], axis=1).astype(np.float32)
 
 
+def absorbing_transitions(ep: Episode, n: int) -> np.ndarray:
+    """[n or 0, 2*obs_dim + act_dim + 1]: for an episode that ended by termination, n rows
+    (s_T, a = 0, r = 0, s_T): the absorbing rows that plan windows continue it with. Training R
+    and P on them too makes a plan that falls score as fallen (no further reward, e.g. no alive
+    bonus) instead of as whatever R extrapolates for those rows."""
+    if n <= 0 or not ep.terminations[-1]:
+        return np.zeros((0, 2 * ep.observations.shape[1] + ep.actions.shape[1] + 1), np.float32)
+    s_T = ep.observations[-1]
+    row = np.concatenate([s_T, np.zeros(ep.actions.shape[1]), [0.0], s_T]).astype(np.float32)
+    return np.repeat(row[None], n, axis=0)
+
+
 def context_windows(episodes: list[Episode], h: int) -> np.ndarray:
     """[M, h, 2*obs_dim + act_dim + 1]: every length-h slice of transitions inside an episode."""
     if h < 1:

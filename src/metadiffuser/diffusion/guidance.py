@@ -4,7 +4,8 @@
 * `Guide`: anything with `gradient(x, z, k) -> dx`, the direction in which to move the plan
   (ascent on the guide's objective). Guides add; the solver turns their sum into a shift of
   the predicted noise, eps_hat - scale * sqrt(1 - alpha_bar_k) * dx (paper eq. 8).
-* `RewardGuide` ascends J = sum_t R(s_t, a_t, z); `DynamicsGuide` descends
+* `RewardGuide` ascends J = sum_t R(s_t, a_t, z) (`WindowReturnGuide`: J of a model of the whole
+  window, `--context.reward-arch unet`); `DynamicsGuide` descends
   zeta = sum_t ||s_{t+1} - P(s_t, a_t, z)||^2; `dual_guide` weighs them 1 : lambda.
 """
 
@@ -57,6 +58,27 @@ class RewardGuide:
         return ascent_gradient(self.ascent_objective, x, z)
 
 
+class WindowReturnGuide:
+    """Raise J(x, z) of a model that scores the whole plan window (the appendix's U-Net half)."""
+
+    def __init__(self, model: torch.nn.Module, weight: float = 1.0):
+        self.model, self.weight = model, weight
+
+    def objective(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.model(x, z)
+
+    def ascent_objective(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.weight * self.objective(x, z)
+
+    def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
+        return ascent_gradient(self.ascent_objective, x, z)
+
+
+def return_guide(reward: RewardModel, obs_dim: int, window_return: torch.nn.Module | None = None) -> RewardGuide | WindowReturnGuide:
+    """The guide (and candidate scorer) of J: sum_t R(s_t, a_t, z), or a window-return model."""
+    return WindowReturnGuide(window_return) if window_return is not None else RewardGuide(reward, obs_dim)
+
+
 class DynamicsGuide:
     """Lower the dynamics discrepancy zeta(x) = sum_t ||s_{t+1} - P(s_t, a_t, z)||^2."""
 
@@ -95,9 +117,9 @@ class SumGuide:
         return g + sum((o.gradient(x, z, k) for o in self._other), torch.zeros_like(x))
 
 
-def dual_guide(reward: RewardModel, dynamics: DynamicsModel, obs_dim: int, lam: float) -> Guide:
-    """The paper's dual guide: grad J - lambda * grad zeta."""
-    guides: list[Guide] = [RewardGuide(reward, obs_dim)]
+def dual_guide(reward: RewardModel, dynamics: DynamicsModel, obs_dim: int, lam: float, window_return: torch.nn.Module | None = None) -> Guide:
+    """The paper's dual guide: grad J - lambda * grad zeta (J from `window_return` when given)."""
+    guides: list[Guide] = [return_guide(reward, obs_dim, window_return)]
     if lam != 0:
         guides.append(DynamicsGuide(dynamics, obs_dim, weight=lam))
     return SumGuide(guides)

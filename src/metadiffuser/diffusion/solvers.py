@@ -30,7 +30,8 @@ class SolverOptions:
     guide_on: str = "x0"  # evaluate the guide on the current x0 estimate ("x0") or on the noisy x_k ("xk")
     t_stopgrad: int = 0  # no guidance for the last t_stopgrad diffusion steps (k < t_stopgrad)
     # "eps": paper eq. 8, eps_hat -= scale * sqrt(1 - alpha_bar_k) * g (x0 moves by scale * (1 - ab)/sqrt(ab) * g,
-    # which vanishes in the last steps); "x0": x0_hat += scale * g at every guided step
+    # which vanishes in the last steps, and is capped at scale * g in the first: `guided_eps`); "x0": x0_hat +=
+    # scale * g at every guided step
     guide_space: str = "eps"
 
     def __post_init__(self) -> None:
@@ -66,6 +67,21 @@ def randn_on(shape: torch.Size, device: torch.device, generator: torch.Generator
     if generator is None or generator.device == device:
         return torch.randn(shape, device=device, generator=generator)
     return torch.randn(shape, device=generator.device, generator=generator).to(device)
+
+
+GUIDE_MAX_X0_GAIN = 1.0  # the eps-space guide moves x0 by at most guide_scale x this x the gradient
+
+
+def guided_eps(eps: torch.Tensor, g: torch.Tensor, ab: torch.Tensor, scale: float) -> torch.Tensor:
+    """Paper eq. 8, eps - scale * sqrt(1 - ab) * g, bounded where ab is tiny.
+
+    The shift moves x0 = (x - sqrt(1 - ab) eps) / sqrt(ab) by scale * (1 - ab) / sqrt(ab) * g: ~400 x
+    scale x g at the top step of a cosine schedule (ab ~ 6e-6), which `clip_denoised` then turns into a
+    fixed push whatever the scale. That gain is capped at GUIDE_MAX_X0_GAIN, which leaves eq. 8 exact
+    wherever (1 - ab) / sqrt(ab) <= 1 (ab >= 0.38: the low-noise half of the chain)."""
+    gain = (1 - ab) / ab.sqrt()
+    damp = torch.clamp(GUIDE_MAX_X0_GAIN / gain, max=1.0)
+    return eps - scale * damp * (1 - ab).sqrt() * g
 
 
 def _log_snr_half(ab: torch.Tensor) -> torch.Tensor:
@@ -123,7 +139,7 @@ def sample(
             target = pin(x0 if opts.guide_on == "x0" else x, cond, mask)
             g = guide.gradient(target, z, kt) * free
             if opts.guide_space == "eps":
-                eps = eps - opts.guide_scale * (1 - ab[k]).sqrt() * g
+                eps = guided_eps(eps, g, ab[k], opts.guide_scale)
                 x0 = diffusion.x0_from_eps(x, kt, eps)
             else:
                 x0 = x0 + opts.guide_scale * g

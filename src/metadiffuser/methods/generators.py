@@ -11,6 +11,7 @@ from metadiffuser.context.models import ContextModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.diffusion.train import build_unet, train_diffusion
+from metadiffuser.methods.planner_agent import load_window_return
 from metadiffuser.methods.specs import GeneratorSpec
 from metadiffuser.planning.planner import Planner
 
@@ -21,14 +22,17 @@ def _diffusion_planner(cfg: Config, tensors: dict, meta: dict, context: ContextM
     load_module(model, tensors, "ema")
     diffusion = GaussianDiffusion(d.n_steps, d.schedule, d.predict_epsilon)
     # beta = 1 never showed the model a context (UDiffuser); beta = 0 never trained its null branch
-    return Planner(model.to(device).eval(), diffusion, norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"], conditional=d.beta < 1.0, uncond_trained=d.beta > 0)
+    wr = load_window_return(cfg, tensors, meta["obs_dim"], meta["act_dim"], device)
+    o, a = meta["obs_dim"], meta["act_dim"]
+    return Planner(model.to(device).eval(), diffusion, norms, context, cfg.planner, o, a, conditional=d.beta < 1.0, uncond_trained=d.beta > 0, window_return=wr)
 
 
 def _cvae_planner(cfg: Config, tensors: dict, meta: dict, context: ContextModel, norms: TrajectoryNormalizers, device: torch.device) -> CVAEPlanner:
     d = cfg.diffusion
     cvae = PlanCVAE(d.horizon, meta["obs_dim"], meta["act_dim"], meta["z_dim"], d.cvae_latent, d.cvae_hidden)
     load_module(cvae, tensors, "ema")
-    return CVAEPlanner(cvae.to(device).eval(), norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"])
+    wr = load_window_return(cfg, tensors, meta["obs_dim"], meta["act_dim"], device)
+    return CVAEPlanner(cvae.to(device).eval(), norms, context, cfg.planner, meta["obs_dim"], meta["act_dim"], wr)
 
 
 DIFFUSION = GeneratorSpec(

@@ -12,11 +12,12 @@ from dataclasses import asdict
 
 import torch
 
-from metadiffuser.checkpoint import module_tensors, save_checkpoint
+from metadiffuser.checkpoint import load_module, module_tensors, save_checkpoint
 from metadiffuser.config import Config
 from metadiffuser.context.ground_truth import gt_contexts
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import pretrain_context
+from metadiffuser.context.window_reward import WindowReturnModel, return_windows, train_window_return
 from metadiffuser.context.z_bank import fixed_z_bank, learned_z_bank
 from metadiffuser.data.prepare import Ragged, fit_normalizers, plan_arrays
 from metadiffuser.envs import Task, TaskFamily
@@ -81,11 +82,31 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     gen = seed_everything(seed + 1)
     z_bank = training_z_bank(cfg, family, tasks, context, windows, gen)
     t0 = time.time()
+    extra = {}
+    if cfg.context.reward_arch == "unet":  # J's model, on the same z bank; its own generator, so the mlp runs stay as they were
+        returns = return_windows([[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))], norms, cfg.diffusion.horizon, family.obs_dim, family.act_dim)
+        with training(cfg, run, seed, "window_reward", h, seed_everything(seed + 4), force, progress) as rt:
+            wr = train_window_return(window_return_model(cfg, family.obs_dim, family.act_dim), returns, z_bank, cfg.context.steps, cfg.context.lr, 256, rt)
+        extra = module_tensors(wr, "window_reward")
     with training(cfg, run, seed, "diffusion", h, gen, force, progress) as rt:
         model = _registry().generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
         meta = stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion))
-        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **norms.state_dict()}, meta)
+        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta)
     log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+
+
+def window_return_model(cfg: Config, obs_dim: int, act_dim: int) -> WindowReturnModel:
+    """The appendix's U-Net half over an H-step plan window, at the generator's width."""
+    return WindowReturnModel(cfg.diffusion.horizon, obs_dim + act_dim, cfg.context.z_dim, dim=cfg.diffusion.dim, dim_mults=tuple(cfg.diffusion.dim_mults))
+
+
+def load_window_return(cfg: Config, tensors: dict, obs_dim: int, act_dim: int, device: torch.device) -> WindowReturnModel | None:
+    """The trained window-return model of a `reward_arch = unet` run (None for mlp)."""
+    if cfg.context.reward_arch != "unet":
+        return None
+    model = window_return_model(cfg, obs_dim, act_dim)
+    load_module(model, tensors, "window_reward")
+    return model.to(device).eval()
 
 
 def test_context_source(cfg: Config, family: TaskFamily, planner) -> ContextSource:

@@ -14,7 +14,7 @@ import torch
 from metadiffuser.config import PlannerConfig
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
-from metadiffuser.diffusion.guidance import Guide, RewardGuide, cfg_combine, dual_guide
+from metadiffuser.diffusion.guidance import Guide, cfg_combine, dual_guide, return_guide
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample, timesteps
 from metadiffuser.diffusion.train import first_state_mask
@@ -47,8 +47,10 @@ class Planner:
         act_dim: int,
         conditional: bool = True,
         uncond_trained: bool = True,
+        window_return: torch.nn.Module | None = None,
     ):
         self.model, self.diffusion, self.norms, self.context, self.cfg = model, diffusion, norms, context, cfg
+        self.window_return = window_return  # J over the whole window (reward_arch unet), else sum_t R
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.conditional = conditional
         # A model trained with context dropout beta = 0 has never seen the null context: its
@@ -57,14 +59,14 @@ class Planner:
         self.opts = solver_options(cfg)
         self.device = next(model.parameters()).device
         self.mask = first_state_mask(model.horizon, obs_dim, act_dim).to(self.device)
-        self.scorer = RewardGuide(context.reward, obs_dim)
+        self.scorer = return_guide(context.reward, obs_dim, window_return)
         # Without a context (UDiffuser) nothing task-specific may steer the plan: no guide, no scoring.
         use_guide = conditional and cfg.guide_scale != 0
-        self.guide: Guide | None = dual_guide(context.reward, context.dynamics, obs_dim, cfg.lam) if use_guide else None
+        self.guide: Guide | None = dual_guide(context.reward, context.dynamics, obs_dim, cfg.lam, window_return) if use_guide else None
 
     def with_config(self, cfg: PlannerConfig) -> Planner:
         """The same trained models planning with other settings (solver, steps, omega, ...)."""
-        return Planner(self.model, self.diffusion, self.norms, self.context, cfg, self.obs_dim, self.act_dim, self.conditional, self.uncond_trained)
+        return Planner(self.model, self.diffusion, self.norms, self.context, cfg, self.obs_dim, self.act_dim, self.conditional, self.uncond_trained, self.window_return)
 
     def network_batch(self, n_envs: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Inputs (x, k, z) of the size of one batched noise-model call when planning for n_envs
