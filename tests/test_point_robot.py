@@ -58,3 +58,31 @@ def test_collected_episodes_obey_the_dynamics_from_the_first_step():
             step = ep.observations[1:] - ep.observations[:-1]
             assert np.allclose(step, 0.1 * np.clip(ep.actions, -1, 1), atol=1e-6)
             assert np.allclose(ep.rewards, -np.linalg.norm(ep.observations[1:] - task.params, axis=1), atol=1e-5)
+
+
+def test_the_default_expert_data_differ_per_episode_at_little_cost():
+    """The cpu preset's expert noise enters before the clip: saturated steps stay saturated, every
+    episode of a task differs, and the data's mean return stays within 0.1 of the noiseless expert's."""
+    import numpy as np
+
+    from metadiffuser.data.collect import rollout
+    from metadiffuser.data.policies import ExpertPolicy
+    from metadiffuser.envs import get_family
+    from metadiffuser.presets import make_config
+
+    family = get_family("point-robot")
+    sigma = make_config("point-robot", "cpu").data.expert_noise
+    assert sigma > 0
+    noisy = ExpertPolicy(family.expert_action, sigma, noisy_fn=family.noisy_expert_action)
+    clean = ExpertPolicy(family.expert_action)
+    far, goal = np.zeros((1, 2)), np.array([[0.7, 0.7]])  # 7 steps away in each axis: saturated
+    noise = np.array([[-0.3, 0.2]])
+    assert np.array_equal(family.noisy_expert_action(far, goal, noise, family.expert_action(far, goal)), [[1.0, 1.0]])
+    gaps, distinct = [], []
+    for task in family.train_tasks()[:6]:
+        eps = rollout(family, task, noisy, 20, seed=7)
+        ref = rollout(family, task, clean, 1, seed=7)[0]
+        gaps.append(ref.episode_return - np.mean([e.episode_return for e in eps]))
+        distinct.append(len({e.actions.round(6).tobytes() for e in eps}) / len(eps))
+    assert min(distinct) >= 0.9, distinct
+    assert 0 <= np.mean(gaps) < 0.1, gaps

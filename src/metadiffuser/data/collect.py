@@ -79,12 +79,13 @@ def calibrate_medium(
 def behaviour_policies(family: TaskFamily, expert_noise: float, medium_p: float, expert_random_prob: float = 0.0) -> dict[str, Policy]:
     """The three data qualities of an analytic-expert family.
 
-    The expert's data may explore, by Gaussian action noise (biased inward where the expert's
-    action is saturated, since actions are clipped) or by an occasional uniform action (the
-    other steps stay exactly expert); both spread the data over states off the expert's path.
+    The expert's data may explore, by Gaussian action noise (where it enters: the family's
+    `noisy_expert_action`, before the clip for Point-Robot's saturating controller) or by an
+    occasional uniform action (the other steps stay exactly expert); both spread the data over
+    states off the expert's path.
     """
     random = RandomPolicy(family.act_dim)
-    expert: Policy = ExpertPolicy(family.expert_action, noise_std=expert_noise)
+    expert: Policy = ExpertPolicy(family.expert_action, noise_std=expert_noise, noisy_fn=family.noisy_expert_action)
     if expert_random_prob > 0:
         expert = MixturePolicy(expert, random, expert_random_prob)
     return {"expert": expert, "medium": MixturePolicy(ExpertPolicy(family.expert_action), random, medium_p), "random": random}
@@ -99,7 +100,7 @@ def make_behaviour_policies(family: TaskFamily, train: list[Task], data_cfg, see
     """
     if family.learned_experts:
         random = RandomPolicy(family.act_dim)
-        expert: Policy = ExpertPolicy(family.expert_action, noise_std=data_cfg.expert_noise)
+        expert: Policy = ExpertPolicy(family.expert_action, noise_std=data_cfg.expert_noise, noisy_fn=family.noisy_expert_action)
         if data_cfg.expert_random_prob > 0:
             expert = MixturePolicy(expert, random, data_cfg.expert_random_prob)
         policies = {"expert": expert, "medium": ExpertPolicy(family.medium_action), "random": random}

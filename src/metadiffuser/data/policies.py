@@ -24,15 +24,25 @@ class ExpertPolicy:
     action noise (std in normalised action units): a little noise spreads the expert data over
     the states a planner drifts into, as a stochastic SAC expert's data would."""
 
-    def __init__(self, expert_fn: Callable[[np.ndarray, np.ndarray], np.ndarray], noise_std: float = 0.0):
-        self.expert_fn = expert_fn
+    def __init__(
+        self,
+        expert_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        noise_std: float = 0.0,
+        noisy_fn: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+    ):
+        """`noisy_fn(obs, params, noise, action)` (a family's `noisy_expert_action`) says where the
+        noise enters; without it the noise is added to the expert's action."""
+        self.expert_fn, self.noisy_fn = expert_fn, noisy_fn
         self.noise_std = float(noise_std)
 
     def __call__(self, obs: np.ndarray, task: Task, rng: np.random.Generator) -> np.ndarray:
         a = self.expert_fn(obs, task.params)
-        if self.noise_std > 0:
-            a = a + self.noise_std * rng.standard_normal(a.shape)
-        return np.clip(a, -1.0, 1.0)
+        if self.noise_std <= 0:
+            return np.clip(a, -1.0, 1.0)
+        noise = self.noise_std * rng.standard_normal(a.shape)
+        if self.noisy_fn is not None:
+            return self.noisy_fn(obs, task.params, noise, a)
+        return np.clip(a + noise, -1.0, 1.0)
 
 
 class RandomPolicy:

@@ -107,6 +107,13 @@ class TaskFamily(abc.ABC):
         """The Oracle's action for observations [..., obs_dim] of the task with `params`."""
         raise NotImplementedError(f"{self.name} has no expert")
 
+    def noisy_expert_action(self, obs: np.ndarray, params: np.ndarray, noise: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """The expert's action (`action`, already computed) with exploration noise (normalised
+        action units), in the box. By default the noise is added to the action; a family whose
+        expert saturates (an analytic controller clipped to the box) adds it before the clip,
+        where it does not pull saturated actions inward."""
+        return np.clip(action + noise, -1.0, 1.0)
+
     def medium_action(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
         """A learned medium policy's action (families with `learned_experts` only)."""
         raise NotImplementedError(f"{self.name} has no learned medium policy")
