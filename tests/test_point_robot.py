@@ -61,17 +61,18 @@ def test_collected_episodes_obey_the_dynamics_from_the_first_step():
 
 
 def test_the_default_expert_data_differ_per_episode_at_little_cost():
-    """The cpu preset's expert noise enters before the clip: saturated steps stay saturated, every
-    episode of a task differs, and the data's mean return stays within 0.1 of the noiseless expert's."""
+    """Point-Robot's expert noise (presets.ANALYTIC_EXPERT) enters before the clip: saturated steps
+    stay saturated, every episode of a task differs, and the data's mean return stays within 0.1 of
+    the noiseless expert's."""
     import numpy as np
 
     from metadiffuser.data.collect import rollout
     from metadiffuser.data.policies import ExpertPolicy
     from metadiffuser.envs import get_family
-    from metadiffuser.presets import make_config
+    from metadiffuser.presets import ANALYTIC_EXPERT
 
     family = get_family("point-robot")
-    sigma = make_config("point-robot", "cpu").data.expert_noise
+    sigma = ANALYTIC_EXPERT["data.expert_noise"]
     assert sigma > 0
     noisy = ExpertPolicy(family.expert_action, sigma, noisy_fn=family.noisy_expert_action)
     clean = ExpertPolicy(family.expert_action)

@@ -59,7 +59,8 @@ for _name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place"):
 # noise all expert episodes of a task are one trajectory and the denoiser learns to ignore its noisy
 # input (and the dual guide with it). Noise on the desired step (before the clip: saturated steps stay
 # saturated) makes every episode differ at a cost of 0.07 in the expert data's mean return (-4.02 vs
-# -3.94 over 50 episodes of each train task; std 0.1 would cost 0.15).
+# -3.94 over 50 episodes of each train task; std 0.1 would cost 0.15). Not yet a preset layer: the
+# default job with it has still to be measured (issue 19); `--data.expert-noise 0.05` selects it.
 ANALYTIC_EXPERT = {"data.expert_noise": 0.05}
 
 CPU_DIFFUSION_STEPS = 20  # K of the cpu preset (the paper's K in {20, 50, 100}: Table 10 shows 20 costs little)
@@ -200,9 +201,8 @@ def preset_layers(env: str, preset: str) -> list[dict]:
             return [METAWORLD_CPU, fs.overrides(CPU_DIFFUSION_STEPS)]
         if family.learned_experts:  # MuJoCo
             return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + ([fs.overrides(CPU_DIFFUSION_STEPS)] if fs else [])
-        return [ANALYTIC_EXPERT]  # Point-Robot: otherwise the schema's defaults are its cpu preset
-    analytic = [] if family.learned_experts or family.reports_success else [ANALYTIC_EXPERT]
-    return [PAPER] + ([PAPER_MUJOCO] if family.learned_experts else []) + analytic + ([fs.overrides()] if fs else []) + [PAPER_TD.get(env, {})]
+        return []  # Point-Robot: the schema's defaults are its cpu preset (ANALYTIC_EXPERT: not yet measured as the default)
+    return [PAPER] + ([PAPER_MUJOCO] if family.learned_experts else []) + ([fs.overrides()] if fs else []) + [PAPER_TD.get(env, {})]
 
 
 def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:

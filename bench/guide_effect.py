@@ -1,0 +1,64 @@
+"""How far do lambda and the guide scale move the executed action a_0?
+
+Plans from the states of the test tasks' expert warm-start data (z from that data, as at meta-test
+time) with the run's planner settings, once per setting with the same noise, and reports the mean
+|a_0(setting) - a_0(reference)| in normalised action units (a single best candidate: n_candidates 1,
+so that candidate selection does not hide the guide's effect) and the predicted return J of the plans.
+
+Usage: python bench/guide_effect.py RUN_DIR [--seed 0] [--states 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.loading import load_agent
+from metadiffuser.runs import RunDir, family_of, load_config
+from metadiffuser.runtime import resolve_device
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--states", type=int, default=64, help="states per test task")
+    args = ap.parse_args()
+    run = RunDir(args.run)
+    cfg = load_config(run)
+    family = family_of(cfg)
+    agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
+    warm = load_datasets(run.data, family, family.test_tasks(), "expert")
+    z_task = agent.contexts(warm, torch.Generator().manual_seed(0))
+    rng = np.random.default_rng(0)
+    obs, zs = [], []
+    for j, ds in enumerate(warm):
+        states = np.concatenate([e.observations[:-1] for e in ds.episodes])
+        obs.append(states[rng.integers(0, len(states), args.states)])
+        zs.append(z_task[j : j + 1].expand(args.states, -1))
+    obs_all, z_all = np.concatenate(obs).astype(np.float32), torch.cat(zs)
+    base = dataclasses.replace(cfg.planner, n_candidates=1)
+
+    def plan(**changes):
+        planner = agent.planner.with_config(dataclasses.replace(base, **changes))
+        x, j = planner.plan(obs_all, z_all, torch.Generator().manual_seed(1))
+        return x[:, 0, 0, family.obs_dim :], j[:, 0]
+
+    ref_a, ref_j = plan(lam=0.0)
+    print(f"run {args.run} seed {args.seed}: {len(obs_all)} states; planner {base}")
+    print("| setting | mean abs(a0 - a0 at lambda 0) | mean J |")
+    print("|---|---|---|")
+    print(f"| lambda=0 | 0 | {ref_j.mean():.4f} |")
+    for changes in ({"lam": 0.5}, {"lam": 1.0}, {"lam": 2.0}, {"guide_scale": 0.0}, {"guide_scale": 2.0, "lam": 0.0}, {"t_stopgrad": 0, "lam": 2.0}):
+        a, j = plan(**changes)
+        label = ", ".join(f"{k}={v:g}" for k, v in changes.items())
+        print(f"| {label} | {(a - ref_a).abs().mean():.5f} | {j.mean():.4f} |")
+
+
+if __name__ == "__main__":
+    main()
