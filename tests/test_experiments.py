@@ -54,7 +54,8 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     # rerun: nothing is recomputed
     assert main(["experiment", "generative", "--out", str(out), *FAST]) == 0
     log = capsys.readouterr().out
-    assert "[train]" not in log and "[evaluate]" not in log
+    work = [line for line in log.splitlines() if line.startswith(("[train]", "[pretrain]", "[evaluate]", "[collect]")) and "skipping" not in line]
+    assert not work, work
     # Ours+GT: the goal itself is the context, in training and at test time
     assert main(["experiment", "representation", "--out", str(out), *FAST]) == 0
     assert "| Ours+GT |" in (out / "representation.md").read_text()

@@ -3,7 +3,7 @@
     metadiffuser run [--env point-robot] [--preset cpu] [--out DIR] [--force] [--reuse RUN] [CONFIG FLAGS]
     metadiffuser collect|pretrain|train|evaluate --out DIR [CONFIG FLAGS]
     metadiffuser report RUN_DIR [RUN_DIR ...] [--tag TAG]
-    metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--out DIR] [CONFIG FLAGS]
+    metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--out DIR] [--executor local|ray] [CONFIG FLAGS]
         NAME: main warm-start generative dual-guide context-drop diffusion-steps guidance-weight history train-data
     metadiffuser bench --out DIR [--settings ddpm ddim:10 dpm++2m:5 ddim:10:warm0.3 ...] [--tag T]
     metadiffuser visualize --out DIR [--baseline RUN] [--video]   (figures in DIR/figures, linked from report.md)
@@ -128,6 +128,7 @@ def report_main(argv: list[str]) -> int:
 
 def experiment_main(argv: list[str]) -> int:
     from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment
+    from metadiffuser.experiments.jobs import RayExecutor
     from metadiffuser.experiments.runner import run_experiment
     from metadiffuser.runtime import set_threads
 
@@ -144,13 +145,18 @@ def experiment_main(argv: list[str]) -> int:
     pre.add_argument("--preset", default="cpu", choices=PRESETS)
     pre.add_argument("--out", type=Path, default=None, help="experiment folder (default runs/experiments/<env>-<preset>)")
     pre.add_argument("--quiet", action="store_true")
+    pre.add_argument("--executor", default="local", choices=("local", "ray"), help="where the jobs run: here, in order, or as Ray tasks")
+    pre.add_argument("--address", default=None, help="--executor ray: the cluster to join (default: start a local one)")
+    pre.add_argument("--ray.num-cpus", dest="ray_num_cpus", type=float, default=1.0, help="--executor ray: CPUs each task declares")
+    pre.add_argument("--ray.num-gpus", dest="ray_num_gpus", type=float, default=0.0, help="--executor ray: GPUs each task declares")
     known, rest = pre.parse_known_args(argv[1:])
     if _wants_help(rest):
         print(pre.format_help())
     cfg = _parse_config(make_config(known.env, known.preset), rest, f"metadiffuser experiment {exp.name}")
     set_threads(cfg.threads)
     out = known.out or Path("runs") / "experiments" / f"{cfg.env}-{cfg.preset}"
-    run_experiment(exp, cfg, out, progress=not known.quiet)
+    executor = RayExecutor(known.address, known.ray_num_cpus, known.ray_num_gpus) if known.executor == "ray" else None
+    run_experiment(exp, cfg, out, progress=not known.quiet, executor=executor)
     print((out / f"{exp.name}.md").read_text())
     return 0
 

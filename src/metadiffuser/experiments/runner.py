@@ -7,21 +7,22 @@
     <out>/<experiment>.md/.csv/.png  the table and a plot
 
 Every stage skips work whose outputs match, and evaluations keep finished records, so an
-interrupted experiment continues where it stopped.
+interrupted experiment continues where it stopped. The work is a graph of jobs (experiments/jobs.py)
+that runs here, in order, or on a Ray cluster (`--executor ray`) with the same results.
 """
 
 from __future__ import annotations
 
-import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from metadiffuser import pipeline
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import RUNTIME_KEYS, Config, with_overrides
 from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdown_table, read_results
 from metadiffuser.experiments.definitions import Arm, Experiment
+from metadiffuser.experiments.jobs import Job, LocalExecutor, run_jobs, tagged_evaluation
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
 from metadiffuser.runs import RunDir
 
@@ -33,36 +34,36 @@ def _eval_only(base: Config, cfg: Config) -> bool:
     return all(a[k] == b[k] for k in a if k not in EVAL_ONLY)
 
 
-def _have(path: Path, cfg: Config) -> bool:
-    """results at `path` cover every seed and warm-start of `cfg` with its planner settings."""
-    if not path.exists():
-        return False
-    recs = read_results(path)
-    want = {(s, q) for s in cfg.seeds for q in cfg.eval.warm_starts}
-    got = {(r["seed"], r["warm_start"]) for r in recs if r.get("planner") == json.loads(json.dumps(cfg.to_json()["planner"]))}
-    return want <= got
+def plan_experiment(exp: Experiment, base: Config, out: Path) -> tuple[list[Job], dict[str, Path]]:
+    """The jobs that make every arm's results (base run first, then the arms in order), and the
+    results.json each arm's row is read from. An arm that changes only planner / evaluation
+    settings is a tagged evaluation of the base run; one that trains is a run of its own that
+    copies the base run's datasets and context models where they match; arms with the same
+    `Arm.run` share one run."""
+    base_root = out / "base"
+    jobs: dict[str, Job] = {j.key: j for j in run_jobs(base, base_root)}
+    paths: dict[str, Path] = {}
+    for arm in exp.arms:
+        cfg = with_overrides(base, arm.overrides)
+        if arm.oracle or cfg.to_json() == base.to_json():  # e.g. the sweep value the preset already has
+            paths[arm.column] = RunDir(base_root).results()[0]
+        elif _eval_only(base, cfg):
+            job = tagged_evaluation(cfg, base_root, arm.slug)
+            jobs.setdefault(job.key, job)
+            paths[arm.column] = RunDir(base_root).results(arm.slug)[0]
+        else:
+            root = out / arm.run_name
+            for job in run_jobs(cfg, root, reuse=base_root, base=base_root):
+                jobs.setdefault(job.key, job)
+            paths[arm.column] = RunDir(root).results()[0]
+    return list(jobs.values()), paths
 
 
 def run_arm(exp: Experiment, arm: Arm, base: Config, out: Path, log=print, progress: bool = True) -> Path:
-    """Make sure the arm's results exist; returns its results.json."""
-    base_run = RunDir(out / "base")
-    cfg = with_overrides(base, arm.overrides)
-    same = cfg.to_json() == base.to_json()  # e.g. the sweep value the preset already has
-    if arm.oracle or same or _eval_only(base, cfg):
-        if not _have(base_run.results()[0], base):
-            pipeline.run_all(base, base_run.root, log=log, progress=progress)
-        if arm.oracle or same:
-            return base_run.results()[0]
-        path = base_run.results(arm.slug)[0]
-        if not _have(path, cfg):
-            pipeline.evaluate(cfg, base_run, tag=arm.slug, log=log, progress=progress)
-        return path
-    run = RunDir(out / arm.run_name)
-    if not _have(run.results()[0], cfg):
-        if not _have(base_run.results()[0], base):
-            pipeline.run_all(base, base_run.root, log=log, progress=progress)
-        pipeline.run_all(cfg, run.root, log=log, progress=progress, reuse=base_run.root)
-    return run.results()[0]
+    """Make sure one arm's results exist (locally); returns its results.json."""
+    jobs, paths = plan_experiment(replace(exp, arms=(arm,)), base, out)
+    LocalExecutor().run(jobs, log, progress)
+    return paths[arm.column]
 
 
 def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
@@ -93,16 +94,21 @@ def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
 COLUMNS = ["column", "seeds", "mean_return", "seed_std", "oracle_return", "fraction_of_oracle", "paper_return", "paper_fraction"]
 
 
-def run_experiment(exp: Experiment, base: Config, out: Path, log=print, progress: bool = True) -> list[dict]:
+def run_experiment(exp: Experiment, base: Config, out: Path, log=print, progress: bool = True, executor=None) -> list[dict]:
+    """Runs the experiment's jobs on `executor` (default: LocalExecutor, here and in order; a
+    RayExecutor spreads them over a cluster with the same results), then writes its tables."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
+    arms = []
     for arm in exp.arms:
         if not arm.oracle and arm.warm_start not in base.eval.warm_starts:
             log(f"[experiment] {exp.name}: {arm.column} skipped (warm-start {arm.warm_start!r} not in --eval.warm_starts)")
             continue
-        log(f"[experiment] {exp.name}: {arm.column}")
-        rows.append(summarize_arm(exp, arm, run_arm(exp, arm, base, out, log, progress), base.env))
+        arms.append(arm)
+    jobs, paths = plan_experiment(replace(exp, arms=tuple(arms)), base, out)
+    log(f"[experiment] {exp.name}: {len(jobs)} jobs for {len(arms)} arms: {', '.join(a.column for a in arms)}")
+    (executor or LocalExecutor()).run(jobs, log, progress)
+    rows = [summarize_arm(exp, arm, paths[arm.column], base.env) for arm in arms]
     write_tables(exp, base, out, rows)
     return rows
 

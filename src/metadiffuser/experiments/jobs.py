@@ -1,0 +1,154 @@
+"""An experiment as a graph of jobs, and the executors that run it.
+
+    prepare   <run>           config guard, datasets (copied from the base run where they match, else collected)
+    train     <run> seed s    the agent's training stages for one seed (the base run's context model of
+                              seed s copied first where it matches); after prepare <run>, and for an arm
+                              that reuses the base run, after train <base> seed s
+    evaluate  <run> [tag]     meta-test of every seed (tag: an eval-only arm of the base run); after
+                              every train <run> seed s
+
+Every job calls the pipeline's own stages, which skip outputs that match the config, take the
+stage's lock, and resume from a stage's saved state, so a job that is run twice, or retried after
+its worker died, ends as if it had run once. The results do not depend on the executor: each stage
+seeds itself from (seed, stage) and sets its thread count from the config.
+
+    LocalExecutor   the jobs in order, in this process (the default)
+    RayExecutor     one Ray task per job with declared resources, dependencies as Ray object refs
+                    (`pip install -e ".[ray]"`); a task whose worker dies is retried (max_retries)
+
+The run directories must be on a filesystem every worker sees (a shared disk on a cluster).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from metadiffuser.config import Config
+from metadiffuser.evaluation.report import read_results
+from metadiffuser.runs import RunDir
+
+
+@dataclass(frozen=True)
+class Job:
+    kind: str  # prepare | train | evaluate
+    cfg: Config
+    run: Path
+    seed: int | None = None
+    tag: str = ""
+    reuse: Path | None = None  # the base run whose datasets / context models this run copies
+    deps: tuple[str, ...] = ()  # keys of the jobs that must finish first
+
+    @property
+    def key(self) -> str:
+        if self.kind == "train":
+            return f"train {self.run} seed {self.seed}"
+        if self.kind == "evaluate":
+            return f"evaluate {self.run}{' tag ' + self.tag if self.tag else ''}"
+        return f"{self.kind} {self.run}"
+
+
+def have_results(path: Path, cfg: Config) -> bool:
+    """results at `path` cover every seed and warm-start of `cfg` with its planner settings."""
+    if not path.exists():
+        return False
+    recs = read_results(path)
+    want = {(s, q) for s in cfg.seeds for q in cfg.eval.warm_starts}
+    got = {(r["seed"], r["warm_start"]) for r in recs if r.get("planner") == json.loads(json.dumps(cfg.to_json()["planner"]))}
+    return want <= got
+
+
+def run_jobs(cfg: Config, root: Path, reuse: Path | None = None, base: Path | None = None) -> list[Job]:
+    """The jobs of one run directory: prepare, train per seed, evaluate. `base`: the run whose
+    train jobs of the same seed come first (the one `reuse` copies context models from)."""
+    prepare = Job("prepare", cfg, root, reuse=reuse, deps=(Job("prepare", cfg, base).key,) if base else ())
+    trains = [
+        Job("train", cfg, root, seed=s, reuse=reuse, deps=(prepare.key,) + ((Job("train", cfg, base, seed=s).key,) if base else ())) for s in cfg.seeds
+    ]
+    evaluate = Job("evaluate", cfg, root, deps=tuple(t.key for t in trains))
+    return [prepare, *trains, evaluate]
+
+
+def tagged_evaluation(cfg: Config, base: Path, tag: str) -> Job:
+    """An eval-only arm: the base run's models with other planner / evaluation settings."""
+    return Job("evaluate", cfg, base, tag=tag, deps=tuple(Job("train", cfg, base, seed=s).key for s in cfg.seeds))
+
+
+def execute(job: Job, log=print, progress: bool = True) -> str:
+    """Run one job (in whatever process); returns its key."""
+    from metadiffuser import pipeline
+    from metadiffuser.runs import reuse_from, save_config
+    from metadiffuser.runtime import set_threads
+
+    set_threads(job.cfg.threads)
+    run = RunDir(job.run)
+    if job.kind == "prepare":
+        save_config(run, job.cfg)
+        if job.reuse is not None:
+            reuse_from(job.reuse, run, replace(job.cfg, seeds=()), log)  # the datasets only
+        pipeline.collect(job.cfg, run, log=log, progress=progress)
+    elif job.kind == "train":
+        assert job.seed is not None
+        if job.reuse is not None:
+            reuse_from(job.reuse, run, replace(job.cfg, seeds=(job.seed,)), log)  # this seed's context model
+        pipeline.train_seed(job.cfg, run, job.seed, log=log, progress=progress)
+    elif job.kind == "evaluate":
+        if not have_results(run.results(job.tag)[0], job.cfg):
+            pipeline.evaluate(job.cfg, run, tag=job.tag, log=log, progress=progress)
+    else:
+        raise ValueError(f"unknown job kind {job.kind!r}")
+    return job.key
+
+
+def check_graph(jobs: list[Job]) -> None:
+    """Every dependency names an earlier job (so the list is in a valid order) and keys are unique."""
+    seen: set[str] = set()
+    for job in jobs:
+        missing = [d for d in job.deps if d not in seen]
+        if missing:
+            raise ValueError(f"job {job.key!r} depends on {missing}, which come later or not at all")
+        if job.key in seen:
+            raise ValueError(f"two jobs have the key {job.key!r}")
+        seen.add(job.key)
+
+
+class LocalExecutor:
+    """The jobs one after another in this process, in the (dependency-respecting) list order."""
+
+    def run(self, jobs: list[Job], log=print, progress: bool = True) -> None:
+        check_graph(jobs)
+        for job in jobs:
+            execute(job, log, progress)
+
+
+@dataclass(frozen=True)
+class RayExecutor:
+    """One Ray task per job. `address`: an existing cluster ("auto", "ray://host:10001"); None
+    starts a local one (or joins the one already initialised in this process)."""
+
+    address: str | None = None
+    num_cpus: float = 1.0
+    num_gpus: float = 0.0
+    max_retries: int = 3
+
+    def run(self, jobs: list[Job], log=print, progress: bool = True) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ImportError('--executor ray needs Ray: pip install -e ".[ray]"') from None
+        check_graph(jobs)
+        if not ray.is_initialized():
+            ray.init(address=self.address, log_to_driver=True)
+        task = ray.remote(num_cpus=self.num_cpus, num_gpus=self.num_gpus, max_retries=self.max_retries)(_ray_job)
+        refs: dict = {}
+        for job in jobs:
+            refs[job.key] = task.remote(job, *(refs[d] for d in job.deps))
+        for key in ray.get(list(refs.values())):
+            log(f"[ray] done: {key}")
+
+
+def _ray_job(job: Job, *done_deps: str) -> str:
+    """A Ray task: its arguments after `job` are the finished dependencies' keys (Ray passes a
+    task only once every object ref it was given is ready)."""
+    return execute(job, log=print, progress=False)
