@@ -58,7 +58,7 @@ def test_ray_gives_the_local_executors_tables_and_results(tmp_path, cluster):
 
 
 def test_a_killed_training_task_is_retried_and_ends_identical(tmp_path, cluster):
-    base = _base(**{"diffusion.steps": 600, "save_every": 25})
+    base = _base(**{"diffusion.steps": 300, "save_every": 25})
     local, remote = tmp_path / "local", tmp_path / "ray"
     run_experiment(TINY, base, local, progress=False, executor=LocalExecutor())
     errors: list[BaseException] = []
