@@ -7,7 +7,6 @@ import math
 import pytest
 import torch
 
-from metadiffuser.config import ContextConfig
 from metadiffuser.context.corro import CorroEncoder, RelabelModel, corro_losses, info_nce, other_tasks
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import pretrain_context
@@ -57,21 +56,11 @@ def test_encoder_interface_and_unit_norm():
     assert z.shape == (5, 8) and torch.allclose(z.norm(dim=-1), torch.ones(5), atol=1e-5)
 
 
-def test_contrastive_training_separates_reward_tasks():
+def test_contrastive_training_separates_reward_tasks(reward_shift_tasks, train_on_reward_shift_tasks):
     """Tasks with the same dynamics and reward r = s'_x + c_i: z must tell them apart."""
-    g = torch.Generator().manual_seed(0)
-    trans, wins = [], []
-    for c in (3.0, 1.0, -3.0, -1.0):
-        s, a = torch.randn(400, 2, generator=g), torch.rand(400, 2, generator=g) * 2 - 1
-        s2 = s + 0.3 * a
-        tr = torch.cat([s, a, s2[:, :1] + c, s2], -1)
-        trans.append(tr.numpy())
-        wins.append(tr[:398].unfold(0, 2, 1).permute(0, 2, 1).contiguous().numpy())
-    cfg = ContextConfig(encoder="corro", h=2, z_dim=8, enc_hidden=32, model_hidden=32, max_windows=4, batch_tasks=32, steps=150, lr=3e-3)
+    trans, wins = reward_shift_tasks
+    cfg, _, z = train_on_reward_shift_tasks("corro", CorroEncoder, "contrastive")
     rt = TrainRuntime(torch.Generator().manual_seed(1), torch.device("cpu"), progress=False)
-    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, encoder=CorroEncoder, objective="contrastive")
-    with torch.no_grad():
-        z = torch.stack([model.encode(torch.from_numpy(w[None, i * 20 : i * 20 + 8])) for w in wins for i in range(2)]).squeeze(1)
     sim = z @ z.T
     same = torch.stack([sim[2 * t, 2 * t + 1] for t in range(4)]).mean()
     other = torch.stack([sim[2 * t, 2 * u] for t in range(4) for u in range(4) if t != u]).mean()

@@ -12,7 +12,7 @@ import torch
 
 from metadiffuser.baselines.brac import Brac, TanhGaussianPolicy, Transitions, gaussian_kl, train_brac
 from metadiffuser.cli import main
-from metadiffuser.config import ContextConfig, TDConfig
+from metadiffuser.config import TDConfig
 from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
 from metadiffuser.context.pretrain import pretrain_context
 from metadiffuser.data.prepare import Ragged
@@ -145,21 +145,11 @@ def test_transitions_reject_nan_and_mismatched_rows():
         Transitions(t.obs, t.act, t.rew, t.next_obs, t.done[:7], t.task)
 
 
-def test_focal_metric_training_separates_reward_tasks():
+def test_focal_metric_training_separates_reward_tasks(reward_shift_tasks, train_on_reward_shift_tasks):
     """Tasks with the same dynamics and reward r = s'_x + c_i: FOCAL's z must tell them apart."""
-    g = torch.Generator().manual_seed(0)
-    trans, wins = [], []
-    for c in (3.0, 1.0, -3.0, -1.0):
-        s, a = torch.randn(400, 2, generator=g), torch.rand(400, 2, generator=g) * 2 - 1
-        s2 = s + 0.3 * a
-        tr = torch.cat([s, a, s2[:, :1] + c, s2], -1)
-        trans.append(tr.numpy())
-        wins.append(tr[:398].unfold(0, 2, 1).permute(0, 2, 1).contiguous().numpy())
-    cfg = ContextConfig(encoder="focal", h=2, z_dim=8, enc_hidden=32, model_hidden=32, max_windows=4, batch_tasks=32, steps=150, lr=3e-3)
+    trans, wins = reward_shift_tasks
+    cfg, _, z = train_on_reward_shift_tasks("focal", FocalEncoder, "metric")
     rt = TrainRuntime(torch.Generator().manual_seed(1), torch.device("cpu"), progress=False)
-    model = pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, encoder=FocalEncoder, objective="metric")
-    with torch.no_grad():
-        z = torch.stack([model.encode(torch.from_numpy(w[None, i * 20 : i * 20 + 8])) for w in wins for i in range(2)]).squeeze(1)
     d = torch.cdist(z, z)
     same = torch.stack([d[2 * t, 2 * t + 1] for t in range(4)]).mean()
     other = torch.stack([d[2 * t, 2 * u] for t in range(4) for u in range(4) if t != u]).min()
