@@ -18,21 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metadiffuser.context.window_reward import WindowReturnModel
-from metadiffuser.data.prepare import Ragged, normalize_transitions
+from metadiffuser.context.window_reward import WindowReturnModel, return_windows
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.data.windows import context_windows
 from metadiffuser.evaluation.rollout import infer_contexts
 from metadiffuser.loading import open_run
-
-
-def windows_with_returns(datasets, norms, H, o, a):
-    """Per task: plan windows [M, H, o+a] (normalised) and their summed normalised rewards [M]."""
-    out = []
-    for group in datasets:
-        w = normalize_transitions(context_windows([e for ds in group for e in ds.episodes], H), norms, o, a)
-        out.append((torch.from_numpy(w[..., : o + a]), torch.from_numpy(w[..., o + a].sum(-1))))
-    return out
 
 
 def main() -> None:
@@ -48,8 +37,9 @@ def main() -> None:
     train, test = fam.train_tasks(), fam.test_tasks()
     z_train = infer_contexts(ctx, load_datasets(run.data, fam, train, "expert"), norms, cfg.eval.context_windows, o, a, g)
     z_test = infer_contexts(ctx, load_datasets(run.data, fam, test, "expert"), norms, cfg.eval.context_windows, o, a, g)
-    tr = windows_with_returns([[d for q in quals for d in load_datasets(run.data, fam, [t], q)] for t in train], norms, H, o, a)
-    te = windows_with_returns([[d for q in quals for d in load_datasets(run.data, fam, [t], q)] for t in test], norms, H, o, a)
+    # per task: H-step windows [M, H, o + a + 1], the row's normalised reward last (the planner's training data)
+    tr = return_windows([[d for q in quals for d in load_datasets(run.data, fam, [t], q)] for t in train], norms, H, o, a)
+    te = return_windows([[d for q in quals for d in load_datasets(run.data, fam, [t], q)] for t in test], norms, H, o, a)
 
     def mlp_J(x, z):
         zz = z[:, None].expand(-1, H, -1)
@@ -59,13 +49,11 @@ def main() -> None:
     opt = torch.optim.Adam(model.parameters(), lr=cfg.context.lr)
     steps = args.steps or cfg.context.steps
     t0 = time.time()
-    D = H * (o + a)
-    rag = Ragged.from_list([torch.cat([x.reshape(len(x), D), J[:, None]], 1).numpy() for x, J in tr])
     B, M = cfg.context.batch_tasks, cfg.context.targets_per_task
     for _ in range(steps):
-        idx = torch.randint(0, len(tr), (B,), generator=g)
-        batch = rag.sample(idx, M, g).reshape(B * M, D + 1)
-        x, J = batch[:, :D].reshape(-1, H, o + a), batch[:, D]
+        idx = torch.randint(0, tr.n_tasks, (B,), generator=g)
+        batch = tr.sample(idx, M, g).reshape(B * M, H, o + a + 1)
+        x, J = batch[..., :-1], batch[..., -1].sum(-1)
         z = z_train[idx].repeat_interleave(M, dim=0)
         loss = (model(x, z) - J).pow(2).mean()
         opt.zero_grad()
@@ -75,7 +63,8 @@ def main() -> None:
     with torch.no_grad():
         rows = []
         for name, fn in (("MLP R, summed (library default)", mlp_J), ("U-Net half, window return (appendix H)", model)):
-            err = [((fn(x, z_test[i].expand(len(x), -1)) - J) ** 2).mean().item() for i, (x, J) in enumerate(te)]
+            groups = [te.group(i) for i in range(te.n_tasks)]
+            err = [((fn(w[..., :-1], z_test[i].expand(len(w), -1)) - w[..., -1].sum(-1)) ** 2).mean().item() for i, w in enumerate(groups)]
             rmse_raw = np.sqrt(np.mean(err)) * float(norms.rew.std[0])
             rows.append(f"| {name} | {sum(p.numel() for p in (ctx.reward if fn is mlp_J else model).parameters())} | {rmse_raw:.4f} |")
     print(f"H = {H}; test-task windows of all qualities; z from expert warm-start data; U-Net half trained {steps} steps in {secs:.0f}s")

@@ -176,10 +176,11 @@ class Brac(nn.Module):
                 pt.lerp_(p, self.cfg.tau)
 
     @torch.no_grad()
-    def update_alpha(self, div_mean: float) -> None:
-        """FOCAL-ICLR's dual step: alpha grows while D exceeds the target, shrinks below it."""
+    def update_alpha(self, div: torch.Tensor) -> None:
+        """FOCAL-ICLR's dual step: alpha grows while D [B] exceeds the target, shrinks below it
+        (on the device: no host sync per step)."""
         if self.cfg.alpha_lr > 0:
-            self.alpha.copy_((self.alpha + self.cfg.alpha_lr * (div_mean - self.cfg.target_divergence)).clamp(0.0, self.cfg.alpha_max))
+            self.alpha.copy_((self.alpha + self.cfg.alpha_lr * (div.mean() - self.cfg.target_divergence)).clamp(0.0, self.cfg.alpha_max))
 
 
 def train_brac(cfg: TDConfig, data: Transitions, z_bank: torch.Tensor, model: Brac, rt: TrainRuntime) -> Brac:
@@ -219,7 +220,7 @@ def train_brac(cfg: TDConfig, data: Transitions, z_bank: torch.Tensor, model: Br
         actor, div = model.actor_loss(s, z, generator)
         step(opts["actor_opt"], actor)
         model.update_targets()
-        model.update_alpha(float(div.mean().detach()))
+        model.update_alpha(div.detach())
         return {"critic_loss": critic.detach(), "actor_loss": actor.detach(), "divergence": div.mean().detach(), "alpha": model.alpha.clone()}
 
     rt.loop("train brac", cfg.behavior_steps + cfg.steps, step_fn, state, "brac")

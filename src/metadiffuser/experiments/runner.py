@@ -59,13 +59,6 @@ def plan_experiment(exp: Experiment, base: Config, out: Path) -> tuple[list[Job]
     return list(jobs.values()), paths
 
 
-def run_arm(exp: Experiment, arm: Arm, base: Config, out: Path, log=print, progress: bool = True) -> Path:
-    """Make sure one arm's results exist (locally); returns its results.json."""
-    jobs, paths = plan_experiment(replace(exp, arms=(arm,)), base, out)
-    LocalExecutor().run(jobs, log, progress)
-    return paths[arm.column]
-
-
 def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
     recs = [r for r in read_results(path) if r["warm_start"] == arm.warm_start]
     if not recs:
