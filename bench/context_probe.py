@@ -2,7 +2,8 @@
 
 Fits a ridge regression from z to the ground-truth task parameters on the training tasks
 (z from their expert data) and reports the error of that probe on the test tasks for each
-warm-start quality. Usage: python bench/context_probe.py RUN_DIR [--seed 0]
+warm-start quality. Usage: python bench/context_probe.py RUN_DIR [--seed 0] [--context corro_context]
+(`--context` picks a TD agent's own encoder: focal_context, corro_context).
 """
 
 from __future__ import annotations
@@ -23,8 +24,9 @@ def main() -> None:
     ap.add_argument("run", type=Path)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--windows", type=int, default=None)
+    ap.add_argument("--context", default="context", help="checkpoint name in seed_<s>/ (focal_context, corro_context for the TD agents)")
     args = ap.parse_args()
-    run, cfg, fam, model, norms = open_run(args.run, args.seed)
+    run, cfg, fam, model, norms = open_run(args.run, args.seed, context=args.context)
     n_win = cfg.eval.context_windows if args.windows is None else args.windows
     g = torch.Generator().manual_seed(0)
 

@@ -52,10 +52,15 @@ def load_agent(cfg: Config, run: RunDir, seed: int, device: torch.device):
     return agent_of(cfg).load(cfg, run, seed, device)
 
 
-def open_run(path: Path, seed: int, device: str = "cpu"):
+def open_run(path: Path, seed: int, device: str = "cpu", context: str = "context"):
     """(run, config, family, context model, normalisers) of an existing run: what tools that
-    inspect a trained run (bench/) start from."""
+    inspect a trained run (bench/) start from; `context` names the checkpoint (a TD agent's
+    encoder is `<agent>_context`)."""
     run = RunDir(path)
     cfg = load_config(run)
-    context, norms = load_context(cfg, run, seed, resolve_device(device))
-    return run, cfg, family_of(cfg), context, norms
+    if context != "context":  # a TD agent's encoder (focal_context, corro_context) trained with the agent's own encoder
+        from metadiffuser.methods.td_agent import agent_config
+
+        cfg = agent_config(cfg, context.removesuffix("_context"))
+    model, norms = load_context(cfg, run, seed, resolve_device(device), name=context)
+    return run, cfg, family_of(cfg), model, norms
