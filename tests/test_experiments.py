@@ -113,3 +113,28 @@ def test_remaining_experiments_run_quick(tmp_path, name):
         assert f"| {arm.column} |" in text
     rows = (out / f"{name}.csv").read_text().strip().splitlines()
     assert len(rows) == len(exp.arms) + 1
+
+
+def test_tables_carry_the_code_revision_and_a_config_hash_that_ignores_runtime_keys(tmp_path):
+    """A published table names the commit that made it (+dirty when the tree had changes) and a hash
+    of the settings; the hash moves with a setting and not with threads or seeds."""
+    import subprocess
+
+    from metadiffuser.config import with_overrides
+    from metadiffuser.presets import make_config
+    from metadiffuser.provenance import code_revision, config_hash, provenance_line
+
+    cfg = make_config("point-robot", "quick")
+    assert config_hash(cfg) == config_hash(with_overrides(cfg, {"threads": 2, "seeds": (5,)}))
+    assert config_hash(cfg) != config_hash(with_overrides(cfg, {"planner.lam": cfg.planner.lam + 1.0}))
+    assert config_hash(cfg) in provenance_line(cfg)
+    assert "not a git checkout" in code_revision(tmp_path)
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / "a.py").write_text("x = 1\n")
+    git = ["git", "-C", str(tmp_path), "-c", "user.email=t@t", "-c", "user.name=t"]
+    subprocess.run([*git, "add", "a.py"], check=True)
+    subprocess.run([*git, "commit", "-qm", "c"], check=True)
+    rev = code_revision(tmp_path)
+    assert len(rev) == 12 and "+" not in rev
+    (tmp_path / "a.py").write_text("x = 2\n")
+    assert code_revision(tmp_path) == rev + "+dirty"

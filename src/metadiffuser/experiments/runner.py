@@ -24,6 +24,7 @@ from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdo
 from metadiffuser.experiments.definitions import Arm, Experiment
 from metadiffuser.experiments.jobs import Job, LocalExecutor, run_jobs, tagged_evaluation
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
+from metadiffuser.provenance import provenance_line
 from metadiffuser.runs import RunDir
 
 EVAL_ONLY = ("planner", "eval", *RUNTIME_KEYS)  # what an eval-only arm may change
@@ -114,7 +115,7 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict]) -> 
         f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n"
         f"Preset `{base.preset}`, seeds {list(base.seeds)}; mean over seeds of the per-seed mean return on the test "
         f"tasks, seed_std = std of the seed means. fraction_of_oracle: ours against our Oracle; paper_fraction: the "
-        f"paper's number against its Oracle. Base config: `base/config.json`.\n"
+        f"paper's number against its Oracle. Base config: `base/config.json`. {provenance_line(base)}\n"
     )
     atomic_write_text(out / f"{exp.name}.md", text)
     atomic_write_text(out / f"{exp.name}.csv", csv_table(rows, columns))
