@@ -138,3 +138,10 @@ def test_tables_carry_the_code_revision_and_a_config_hash_that_ignores_runtime_k
     assert len(rev) == 12 and "+" not in rev
     (tmp_path / "a.py").write_text("x = 2\n")
     assert code_revision(tmp_path) == rev + "+dirty"
+
+
+def test_markdown_tables_show_a_missing_paper_number_as_a_dash():
+    from metadiffuser.evaluation.report import markdown_table
+
+    text = markdown_table([{"column": "CORRO medium", "mean_return": -10.76, "paper_return": float("nan")}], ["column", "mean_return", "paper_return"])
+    assert text.splitlines()[-1] == "| CORRO medium | -10.760 | - |"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from collections import defaultdict
 from pathlib import Path
 
@@ -91,7 +92,9 @@ def summary_columns(rows: list[dict]) -> list[str]:
 
 def markdown_table(rows: list[dict], columns: list[str]) -> str:
     def fmt(v):
-        return f"{v:.3f}" if isinstance(v, float) else str(v)
+        if isinstance(v, float):
+            return "-" if math.isnan(v) else f"{v:.3f}"  # NaN: a value the source does not have (no paper number)
+        return str(v)
 
     out = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     out += ["| " + " | ".join(fmt(r.get(c, "")) for c in columns) + " |" for r in rows]
