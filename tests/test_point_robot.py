@@ -87,3 +87,15 @@ def test_the_default_expert_data_differ_per_episode_at_little_cost():
         distinct.append(len({e.actions.round(6).tobytes() for e in eps}) / len(eps))
     assert min(distinct) >= 0.9, distinct
     assert 0 <= np.mean(gaps) < 0.1, gaps
+
+
+def test_point_robots_cpu_and_paper_presets_collect_diverse_expert_data():
+    """The default job's data come from the noisy analytic expert; the quick preset (tests) and the
+    MuJoCo families (SAC experts, their own noise) do not take the layer."""
+    from metadiffuser.presets import ANALYTIC_EXPERT, make_config
+
+    sigma = ANALYTIC_EXPERT["data.expert_noise"]
+    assert make_config("point-robot", "cpu").data.expert_noise == sigma
+    assert make_config("point-robot", "paper").data.expert_noise == sigma
+    assert make_config("point-robot", "quick").data.expert_noise == 0.0
+    assert make_config("cheetah-vel", "paper").data.expert_noise != sigma

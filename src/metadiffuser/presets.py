@@ -59,8 +59,8 @@ for _name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place"):
 # noise all expert episodes of a task are one trajectory and the denoiser learns to ignore its noisy
 # input (and the dual guide with it). Noise on the desired step (before the clip: saturated steps stay
 # saturated) makes every episode differ at a cost of 0.07 in the expert data's mean return (-4.02 vs
-# -3.94 over 50 episodes of each train task; std 0.1 would cost 0.15). Not yet a preset layer: the
-# default job with it has still to be measured (issue 19); `--data.expert-noise 0.05` selects it.
+# -3.94 over 50 episodes of each train task; std 0.1 would cost 0.15). Point-Robot's cpu and paper
+# presets take it; `--data.expert-noise 0` restores the single-trajectory data of sessions 1-7.
 ANALYTIC_EXPERT = {"data.expert_noise": 0.05}
 
 CPU_DIFFUSION_STEPS = 20  # K of the cpu preset (the paper's K in {20, 50, 100}: Table 10 shows 20 costs little)
@@ -201,8 +201,9 @@ def preset_layers(env: str, preset: str) -> list[dict]:
             return [METAWORLD_CPU, fs.overrides(CPU_DIFFUSION_STEPS)]
         if family.learned_experts:  # MuJoCo
             return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + ([fs.overrides(CPU_DIFFUSION_STEPS)] if fs else [])
-        return []  # Point-Robot: the schema's defaults are its cpu preset (ANALYTIC_EXPERT: not yet measured as the default)
-    return [PAPER] + ([PAPER_MUJOCO] if family.learned_experts else []) + ([fs.overrides()] if fs else []) + [PAPER_TD.get(env, {})]
+        return [ANALYTIC_EXPERT]  # Point-Robot: the schema's defaults plus diverse expert data
+    analytic = [] if family.learned_experts or family.reports_success else [ANALYTIC_EXPERT]
+    return [PAPER] + analytic + ([PAPER_MUJOCO] if family.learned_experts else []) + ([fs.overrides()] if fs else []) + [PAPER_TD.get(env, {})]
 
 
 def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:
