@@ -145,3 +145,21 @@ def test_markdown_tables_show_a_missing_paper_number_as_a_dash():
 
     text = markdown_table([{"column": "CORRO medium", "mean_return": -10.76, "paper_return": float("nan")}], ["column", "mean_return", "paper_return"])
     assert text.splitlines()[-1] == "| CORRO medium | -10.760 | - |"
+
+
+def test_publish_copies_the_tables_under_experiment_env_names_and_names_a_missing_table(tmp_path):
+    import pytest
+
+    from metadiffuser.experiments.definitions import get_experiment
+    from metadiffuser.experiments.runner import publish_tables
+
+    exp = get_experiment("main")
+    out, dest = tmp_path / "exp", tmp_path / "docs" / "results"
+    out.mkdir()
+    with pytest.raises(FileNotFoundError, match="main.md"):
+        publish_tables(exp, "point-robot", out, dest)
+    (out / "main.md").write_text("# table\n")
+    (out / "main.csv").write_text("column\nMetaDiffuser\n")
+    paths = publish_tables(exp, "point-robot", out, dest)
+    assert [p.name for p in paths] == ["main-point-robot.md", "main-point-robot.csv"]
+    assert (dest / "main-point-robot.csv").read_text() == "column\nMetaDiffuser\n"

@@ -129,10 +129,10 @@ def report_main(argv: list[str]) -> int:
 def experiment_main(argv: list[str]) -> int:
     from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment
     from metadiffuser.experiments.jobs import RayExecutor
-    from metadiffuser.experiments.runner import run_experiment
+    from metadiffuser.experiments.runner import publish_tables, run_experiment
     from metadiffuser.runtime import set_threads
 
-    usage = f"usage: metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--out DIR] [CONFIG FLAGS]\nNAME: {' '.join(EXPERIMENTS)}"
+    usage = f"usage: metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--out DIR] [--publish DIR] [CONFIG FLAGS]\nNAME: {' '.join(EXPERIMENTS)}"
     if _wants_help(argv) and (not argv or argv[0].startswith("-")):
         print(usage)
         return 0
@@ -145,6 +145,7 @@ def experiment_main(argv: list[str]) -> int:
     pre.add_argument("--preset", default="cpu", choices=PRESETS)
     pre.add_argument("--out", type=Path, default=None, help="experiment folder (default runs/experiments/<env>-<preset>)")
     pre.add_argument("--quiet", action="store_true")
+    pre.add_argument("--publish", type=Path, default=None, help="also copy the tables to DIR/<experiment>-<env>.md|.csv (e.g. docs/results)")
     pre.add_argument("--executor", default="local", choices=("local", "ray"), help="where the jobs run: here, in order, or as Ray tasks")
     pre.add_argument("--address", default=None, help="--executor ray: the cluster to join (default: start a local one)")
     pre.add_argument("--ray.num-cpus", dest="ray_num_cpus", type=float, default=1.0, help="--executor ray: CPUs each task declares")
@@ -158,6 +159,9 @@ def experiment_main(argv: list[str]) -> int:
     executor = RayExecutor(known.address, known.ray_num_cpus, known.ray_num_gpus) if known.executor == "ray" else None
     run_experiment(exp, cfg, out, progress=not known.quiet, executor=executor)
     print((out / f"{exp.name}.md").read_text())
+    if known.publish is not None:
+        for path in publish_tables(exp, cfg.env, out, known.publish):
+            print(f"[experiment] published {path}")
     return 0
 
 

@@ -123,6 +123,21 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict]) -> 
     return out / f"{exp.name}.md"
 
 
+def publish_tables(exp: Experiment, env: str, out: Path, dest: Path) -> list[Path]:
+    """Copies the experiment's Markdown and CSV tables to `dest/<experiment>-<env>.md|.csv`: the
+    names docs/results/ keeps them under (the Markdown ends with the code revision and config hash)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    written = []
+    for ext in ("md", "csv"):
+        src = out / f"{exp.name}.{ext}"
+        if not src.exists():
+            raise FileNotFoundError(f"{src} does not exist: run the experiment before publishing its tables")
+        target = dest / f"{exp.name}-{env}.{ext}"
+        atomic_write_text(target, src.read_text())
+        written.append(target)
+    return written
+
+
 def claims_text(exp: Experiment, rows: list[dict]) -> str:
     """The paper's orderings, each marked as holding or not on these numbers."""
     if not exp.claims:
