@@ -5,7 +5,8 @@ time) with the run's planner settings, once per setting with the same noise, and
 |a_0(setting) - a_0(reference)| in normalised action units (a single best candidate: n_candidates 1,
 so that candidate selection does not hide the guide's effect) and the predicted return J of the plans.
 
-Usage: python bench/guide_effect.py RUN_DIR [--seed 0] [--states 64]
+Usage: python bench/guide_effect.py RUN_DIR [--seed 0] [--states 64] [--scales 10 100]
+(`--scales`: extra rows at those guide scales, with lambda 0 and with lambda 2).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ def main() -> None:
     ap.add_argument("run", type=Path)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--states", type=int, default=64, help="states per test task")
+    ap.add_argument("--scales", type=float, nargs="*", default=[], help="extra guide scales to try (each with lambda 0 and 2)")
     args = ap.parse_args()
     run = RunDir(args.run)
     cfg = load_config(run)
@@ -54,7 +56,9 @@ def main() -> None:
     print("| setting | mean abs(a0 - a0 at lambda 0) | mean J |")
     print("|---|---|---|")
     print(f"| lambda=0 | 0 | {ref_j.mean():.4f} |")
-    for changes in ({"lam": 0.5}, {"lam": 1.0}, {"lam": 2.0}, {"guide_scale": 0.0}, {"guide_scale": 2.0, "lam": 0.0}, {"t_stopgrad": 0, "lam": 2.0}):
+    settings = [{"lam": 0.5}, {"lam": 1.0}, {"lam": 2.0}, {"guide_scale": 0.0}, {"guide_scale": 2.0, "lam": 0.0}, {"t_stopgrad": 0, "lam": 2.0}]
+    settings += [{"guide_scale": sc, "lam": lam} for sc in args.scales for lam in (0.0, 2.0)]
+    for changes in settings:
         a, j = plan(**changes)
         label = ", ".join(f"{k}={v:g}" for k, v in changes.items())
         print(f"| {label} | {(a - ref_a).abs().mean():.5f} | {j.mean():.4f} |")
