@@ -58,9 +58,8 @@ def open_run(path: Path, seed: int, device: str = "cpu", context: str = "context
     encoder is `<agent>_context`)."""
     run = RunDir(path)
     cfg = load_config(run)
-    if context != "context":  # a TD agent's encoder (focal_context, corro_context) trained with the agent's own encoder
-        from metadiffuser.methods.td_agent import agent_config
+    from metadiffuser.methods.td_agent import context_config
 
-        cfg = agent_config(cfg, context.removesuffix("_context"))
+    cfg = context_config(cfg, context)  # a TD agent's encoder was trained with the agent's own encoder
     model, norms = load_context(cfg, run, seed, resolve_device(device), name=context)
     return run, cfg, family_of(cfg), model, norms

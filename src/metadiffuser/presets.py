@@ -196,13 +196,13 @@ def preset_layers(env: str, preset: str) -> list[dict]:
             if fs is not None:
                 layers.append({"context.h": fs.h, "diffusion.horizon": fs.horizon, "diffusion.dim_mults": (1, 2, 4)})
         return layers
+    analytic = [] if family.learned_experts or family.reports_success else [ANALYTIC_EXPERT]  # Point-Robot's expert
     if preset == "cpu":
         if family.reports_success and fs is not None:  # Meta-World
             return [METAWORLD_CPU, fs.overrides(CPU_DIFFUSION_STEPS)]
         if family.learned_experts:  # MuJoCo
             return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + ([fs.overrides(CPU_DIFFUSION_STEPS)] if fs else [])
-        return [ANALYTIC_EXPERT]  # Point-Robot: the schema's defaults plus diverse expert data
-    analytic = [] if family.learned_experts or family.reports_success else [ANALYTIC_EXPERT]
+        return analytic  # Point-Robot: the schema's defaults plus diverse expert data
     return [PAPER] + analytic + ([PAPER_MUJOCO] if family.learned_experts else []) + ([fs.overrides()] if fs else []) + [PAPER_TD.get(env, {})]
 
 

@@ -55,7 +55,8 @@ def have_results(path: Path, cfg: Config) -> bool:
         return False
     recs = read_results(path)
     want = {(s, q) for s in cfg.seeds for q in cfg.eval.warm_starts}
-    got = {(r["seed"], r["warm_start"]) for r in recs if r.get("planner") == json.loads(json.dumps(cfg.to_json()["planner"]))}
+    planner = json.loads(json.dumps(cfg.to_json()["planner"]))  # as results.json stores it (tuples as lists)
+    got = {(r["seed"], r["warm_start"]) for r in recs if r.get("planner") == planner}
     return want <= got
 
 

@@ -87,8 +87,25 @@ class TDAgent:
         return self.policy_for(z, episodes_per_task)
 
 
-def _spec(name: str, encoder: str) -> AgentSpec:
-    ctx_name = f"{name}_context"
+ENCODER_OF = {"focal": "focal", "corro": "corro"}  # each TD agent and the encoder it fixes
+
+
+def context_name(agent: str) -> str:
+    """The checkpoint name of a TD agent's own encoder in seed_<s>/."""
+    return f"{agent}_context"
+
+
+def context_config(cfg: Config, name: str) -> Config:
+    """`cfg` as the context checkpoint `name` was trained with: a TD agent's (`<agent>_context`)
+    with that agent's encoder, the planner's (`context`) as it is."""
+    for agent, encoder in ENCODER_OF.items():
+        if name == context_name(agent):
+            return agent_config(cfg, encoder)
+    return cfg
+
+
+def _spec(name: str) -> AgentSpec:
+    encoder, ctx_name = ENCODER_OF[name], context_name(name)
 
     @locked("pretrain")
     def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
@@ -127,5 +144,5 @@ def _spec(name: str, encoder: str) -> AgentSpec:
     return AgentSpec(name, sections=SECTIONS, stages=(("pretrain", pretrain), ("train", train)), load=load, method=lambda cfg: name)
 
 
-FOCAL = _spec("focal", "focal")
-CORRO = _spec("corro", "corro")
+FOCAL = _spec("focal")
+CORRO = _spec("corro")
