@@ -107,3 +107,28 @@ def test_the_unet_return_model_is_trained_stored_and_steers(tmp_path):
     agent = load_agent(load_config(run), run, 0, torch.device("cpu"))
     assert isinstance(agent.planner.scorer, WindowReturnGuide) and agent.planner.window_return is not None
     assert json.loads((out / "results.json").read_text())[0]["method"] == "metadiffuser"
+
+
+def test_snapshots_of_the_generator_are_kept_and_evaluated(tmp_path, capsys):
+    """--snapshot-every keeps the generator during training (return against steps, issue 20): the last
+    snapshot is the finished checkpoint, --eval.snapshot evaluates an earlier one, a missing one is named."""
+    from metadiffuser.checkpoint import load_checkpoint
+
+    out = tmp_path / "snap"
+    args = ["--preset", "quick", "--out", str(out), "--quiet", "--eval.warm_starts", "expert", "--diffusion.steps", "60"]
+    assert main(["run", *args, "--snapshot-every", "20"]) == 0
+    kept = sorted(p.name for p in (out / "seed_0" / "snapshots").glob("*.safetensors"))
+    assert kept == ["diffusion-20.safetensors", "diffusion-40.safetensors", "diffusion-60.safetensors"]
+    final, _ = load_checkpoint(out / "seed_0" / "diffusion.safetensors", "diffusion")
+    last, meta = load_checkpoint(out / "seed_0" / "snapshots" / "diffusion-60.safetensors", "diffusion")
+    assert meta["snapshot_step"] == 60 and final.keys() == last.keys() and all(torch.equal(final[k], last[k]) for k in final)
+    early, _ = load_checkpoint(out / "seed_0" / "snapshots" / "diffusion-20.safetensors", "diffusion")
+    assert not all(torch.equal(final[k], early[k]) for k in final if k.startswith("ema."))
+
+    assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "step20", "--eval.snapshot", "20"]) == 0
+    rec = json.loads((out / "results-step20.json").read_text())[0]
+    assert rec["snapshot_step"] == 20 and rec["mean_return"] != json.loads((out / "results.json").read_text())[0]["mean_return"]
+    capsys.readouterr()
+    assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "step30", "--eval.snapshot", "30"]) == 2
+    err = capsys.readouterr().err
+    assert "no plan-generator snapshot at step 30" in err and "20, 40, 60" in err

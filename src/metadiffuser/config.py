@@ -17,7 +17,7 @@ PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
 # Top-level fields that may change between invocations of one run (they never change results'
 # identity: a run directory's config guard and the experiment runner's eval-only arms ignore them).
-RUNTIME_KEYS = ("seeds", "threads", "workers", "device", "save_every")
+RUNTIME_KEYS = ("seeds", "threads", "workers", "device", "save_every", "snapshot_every")
 
 # Fields added after runs already existed, with the value that means "as before": at that value
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
@@ -117,6 +117,9 @@ class EvalConfig:
     warm_starts: tuple[str, ...] = ("expert", "medium", "random")
     episodes_per_task: int = 3
     context_windows: int = 32  # windows of warm-start data aggregated into a test task's z
+    # evaluate the plan generator as it was after this many training steps (a snapshot that a run
+    # with `snapshot_every` kept); 0: the finished one
+    snapshot: int = 0
 
 
 @dataclass(frozen=True)
@@ -175,6 +178,9 @@ class Config:
     threads: int = 0  # torch CPU threads (0: torch's default)
     workers: int = 1  # processes that collect datasets side by side (the data do not depend on it)
     save_every: int = 1000  # training steps between resumable checkpoints of a stage in progress
+    # keep the plan generator every this many training steps (seed_<s>/snapshots/), so return against
+    # training steps can be measured afterwards (`--eval.snapshot`); 0: off. Snapshots change nothing trained.
+    snapshot_every: int = 0
     data: DataConfig = field(default_factory=DataConfig)
     context: ContextConfig = field(default_factory=ContextConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)

@@ -83,6 +83,8 @@ def train_seed(cfg: Config, run: RunDir, seed: int, force: bool = False, log=pri
 # --------------------------------------------------------------------------- evaluate
 @locked("evaluate")
 def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:
+    if cfg.eval.snapshot and cfg.agent != "planner":
+        raise ValueError(f"--eval.snapshot evaluates a plan generator kept during training; agent {cfg.agent!r} keeps no snapshots")
     family = family_of(cfg)
     test = family.test_tasks()
     device = resolve_device(cfg.device)
@@ -114,6 +116,8 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
             succ = np.zeros((len(test), E), dtype=bool)
             rets, ms = meta_test(family, agent, warm[q], E, seed, gen, desc=f"eval seed {seed} {q}" if progress else None, success=succ)
             extra = {"success_rate": float(succ.mean()), "oracle_success_rate": float(oracle_success.mean())} if family.reports_success else {}
+            if cfg.eval.snapshot:
+                extra["snapshot_step"] = cfg.eval.snapshot
             rec = make_record(cfg.env, method, q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner), **extra)
             records.append(rec)
             timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms})

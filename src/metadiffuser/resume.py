@@ -8,6 +8,7 @@ batches and noise as an uninterrupted one, so on CPU it ends bit-identical.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -190,12 +191,27 @@ class TrainRuntime:
     state_path: Path | None = None
     config_hash: str = ""  # tags the state, so a state from another config is never resumed
     save_every: int = 1000
+    # every `snapshot_every` finished steps, `on_snapshot(step, modules)` gets the loop's modules (by
+    # their state names, e.g. "ema"), so a stage can keep what its model was at that step
+    snapshot_every: int = 0
+    on_snapshot: Callable[[int, dict], None] | None = None
 
     def state(self, modules: dict, optimizers: dict) -> TrainingState:
         return TrainingState(self.state_path, self.config_hash, modules, optimizers, {"gen": self.generator})
 
     def loop(self, desc: str, total: int, step_fn, state: TrainingState, tag: str) -> None:
-        train_loop(desc, total, step_fn, state, self.save_every, self.progress, self.writer, tag)
+        every, hook = self.snapshot_every, self.on_snapshot
+        if every <= 0 or hook is None:
+            train_loop(desc, total, step_fn, state, self.save_every, self.progress, self.writer, tag)
+            return
+
+        def snapshotting(step: int):
+            out = step_fn(step)
+            if (step + 1) % every == 0:
+                hook(step + 1, state.modules)
+            return out
+
+        train_loop(desc, total, snapshotting, state, self.save_every, self.progress, self.writer, tag)
 
 
 class StageBusy(RuntimeError):

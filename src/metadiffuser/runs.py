@@ -53,6 +53,15 @@ class RunDir:
         """A stage checkpoint: context, diffusion (the plan generator, CVAE included), prompt_dt."""
         return self.seed_dir(seed) / f"{name}.safetensors"
 
+    def snapshot(self, seed: int, name: str, step: int) -> Path:
+        """A stage checkpoint as it was after `step` training steps (`snapshot_every`)."""
+        return self.seed_dir(seed) / "snapshots" / f"{name}-{step}.safetensors"
+
+    def snapshots(self, seed: int, name: str) -> list[int]:
+        """The training steps at which `name` was kept, in order."""
+        found = self.seed_dir(seed).glob(f"snapshots/{name}-*.safetensors")
+        return sorted(int(p.stem.rpartition("-")[2]) for p in found if p.stem.rpartition("-")[2].isdigit())
+
     def context_ckpt(self, seed: int) -> Path:
         return self.ckpt(seed, "context")
 

@@ -8,7 +8,8 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
+from pathlib import Path
 
 import torch
 
@@ -88,10 +89,19 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
         with training(cfg, run, seed, "window_reward", h, seed_everything(seed + 4), force, progress) as rt:
             wr = train_window_return(window_return_model(cfg, family.obs_dim, family.act_dim), returns, z_bank, cfg.context.steps, cfg.context.lr, 256, rt)
         extra = module_tensors(wr, "window_reward")
+    def meta(**more) -> dict:
+        return stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion), **more)
+
+    def keep_snapshot(step: int, modules: dict) -> None:
+        # what the finished checkpoint would hold at this step: the EMA weights where the trainer keeps
+        # them (diffusion), else its model (CVAE)
+        model = modules["ema"] if "ema" in modules else modules["model"]
+        save_checkpoint(run.snapshot(seed, "diffusion", step), {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta(snapshot_step=step))
+
     with training(cfg, run, seed, "diffusion", h, gen, force, progress) as rt:
+        rt = replace(rt, snapshot_every=cfg.snapshot_every, on_snapshot=keep_snapshot)
         model = _registry().generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
-        meta = stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion))
-        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta)
+        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta())
     log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
 
 
@@ -117,9 +127,22 @@ def test_context_source(cfg: Config, family: TaskFamily, planner) -> ContextSour
     return lambda warm, gen: infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
 
 
+def generator_checkpoint(cfg: Config, run: RunDir, seed: int) -> Path:
+    """The finished plan generator, or with `eval.snapshot` the one kept after that many steps."""
+    step = cfg.eval.snapshot
+    if step <= 0:
+        return run.ckpt(seed, "diffusion")
+    path = run.snapshot(seed, "diffusion", step)
+    if not path.exists():
+        kept = run.snapshots(seed, "diffusion")
+        have = f"the steps kept there: {', '.join(map(str, kept))}" if kept else "none were kept; train with --snapshot-every N"
+        raise FileNotFoundError(f"no plan-generator snapshot at step {step} for seed {seed} in {run.root} ({have})")
+    return path
+
+
 def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> PlannerAgent:
     context, norms = load_context(cfg, run, seed, device)
-    tensors, meta = load_stage_checkpoint(cfg, run.ckpt(seed, "diffusion"), "diffusion", DIFFUSION_SECTIONS)
+    tensors, meta = load_stage_checkpoint(cfg, generator_checkpoint(cfg, run, seed), "diffusion", DIFFUSION_SECTIONS)
     planner = _registry().generator_of(cfg).planner(cfg, tensors, meta, context, norms, device)
     return PlannerAgent(planner, test_context_source(cfg, family_of(cfg), planner))
 
