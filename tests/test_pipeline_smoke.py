@@ -21,7 +21,8 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     assert "| point-robot | metadiffuser | expert |" in capsys.readouterr().out
 
     first = (out / "results.json").read_bytes()
-    # a second run resumes: every stage is found and skipped
+    # a second run resumes: every stage is found and skipped (the evaluations' cache removed, so they run again)
+    (out / "evaluations.json").unlink()
     assert main(["run", "--out", str(out), "--quiet"]) == 0
     assert (out / "results.json").read_bytes() == first  # evaluation is deterministic too
     log = capsys.readouterr().out
@@ -38,15 +39,33 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
             raise KeyboardInterrupt
         return real(*a, **k)
 
+    (out / "evaluations.json").unlink()
     pipeline.meta_test = dies_second
     try:
         assert main(["evaluate", "--out", str(out), "--quiet"]) == 130
     finally:
         pipeline.meta_test = real
-    assert (out / "evaluate.partial.json").exists()
+    assert (out / "evaluations.json").exists()
     assert main(["evaluate", "--out", str(out), "--quiet"]) == 0
-    assert "kept from the interrupted evaluation" in capsys.readouterr().out
-    assert (out / "results.json").read_bytes() == first and not (out / "evaluate.partial.json").exists()
+    assert capsys.readouterr().out.count("kept from an earlier evaluation") == 1
+    assert (out / "results.json").read_bytes() == first
+
+    # seeds evaluated one call at a time are not evaluated again together; a retrained model is
+    assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "expert", "--eval.warm-starts", "expert"]) == 0
+    assert "kept from an earlier evaluation" in capsys.readouterr().out
+    ckpt = out / "seed_0" / "diffusion.safetensors"
+    saved = ckpt.read_bytes()
+    ckpt.write_bytes(saved[:-1] + bytes([saved[-1] ^ 1]))  # other model bytes: another key
+    try:
+        from metadiffuser.evaluation.cache import evaluation_key
+        from metadiffuser.runs import RunDir, load_config
+
+        run = RunDir(out)
+        cfg = load_config(run)
+        changed = evaluation_key(cfg, run, 0, "expert")
+    finally:
+        ckpt.write_bytes(saved)
+    assert changed != evaluation_key(cfg, run, 0, "expert")
 
     # stage subcommands read the run's config; planner flags go to a tagged report
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "lam0", "--planner.lam", "0"]) == 0

@@ -26,6 +26,7 @@ from metadiffuser.data.collect import collect_task, make_behaviour_policies
 from metadiffuser.data.episodes import QUALITIES
 from metadiffuser.data.storage import load_datasets, read_index, save_collection
 from metadiffuser.evaluation.agent import meta_test
+from metadiffuser.evaluation.cache import EvaluationCache, evaluation_key
 from metadiffuser.evaluation.report import csv_table, make_record, markdown_table, report_markdown, summarize, summary_columns, write_results
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
 from metadiffuser.loading import load_agent
@@ -94,21 +95,15 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
     method = method_name(cfg)
     records, timings = [], []
     warm = {q: load_datasets(run.data, family, test, q) for q in cfg.eval.warm_starts}
-    # finished (seed, warm-start) evaluations of an interrupted call are kept and skipped
-    partial_path = run.root / f"evaluate{'-' + tag if tag else ''}.partial.json"
-    key = {"eval": asdict(cfg.eval), "planner": asdict(cfg.planner), "hash": cfg.section_hash(*agent_of(cfg).sections)}
-    done = {}
-    if partial_path.exists():
-        partial = json.loads(partial_path.read_text())
-        if partial.get("key") == json.loads(json.dumps(key)):
-            done = {(e["record"]["seed"], e["record"]["warm_start"]): e for e in partial["done"]}
+    cache = EvaluationCache(run.root / "evaluations.json")
     for seed in cfg.seeds:
         agent = None
         for q in cfg.eval.warm_starts:
-            if (seed, q) in done:
-                records.append(done[(seed, q)]["record"])
-                timings.append(done[(seed, q)]["timing"])
-                log(f"[evaluate] seed {seed} {q:>6}: kept from the interrupted evaluation")
+            key = evaluation_key(cfg, run, seed, q)
+            if (kept := cache.get(key)) is not None:
+                records.append(kept["record"])
+                timings.append(kept["timing"])
+                log(f"[evaluate] seed {seed} {q:>6}: kept from an earlier evaluation of the same models and settings")
                 continue
             if agent is None:
                 agent = load_agent(cfg, run, seed, device)
@@ -121,12 +116,10 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
             rec = make_record(cfg.env, method, q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner), **extra)
             records.append(rec)
             timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms})
-            done[(seed, q)] = {"record": rec, "timing": timings[-1]}
-            atomic_write_text(partial_path, json.dumps({"key": key, "done": list(done.values())}, indent=2))
+            cache.put(key, rec, timings[-1])
             log(f"[evaluate] seed {seed} {q:>6}: {rec['mean_return']:.3f} +- {rec['std_return']:.3f} (oracle {rec['oracle_return']:.3f}), {ms:.1f} ms/step")
     # wall-clock numbers live apart from the results, so equal seeds give identical results.json
     atomic_write_text(run.timings(tag), json.dumps(timings, indent=2))
-    partial_path.unlink(missing_ok=True)
     write_report(cfg, run, records, tag)
     return records
 

@@ -1,0 +1,89 @@
+"""Finished (seed, warm-start) evaluations of a run, kept so that none is redone.
+
+An evaluation is reused only when everything it depends on is unchanged: the evaluation and planner
+settings, the agent's config hash, the warm-start data, and the bytes of the seed's model
+checkpoints (a retrained model is re-evaluated). Evaluating seeds one run at a time (`run --seeds 1`,
+then `--seeds 2`) and then all of them together costs each evaluation once; an interrupted
+evaluation keeps what it finished, and a tagged evaluation reuses what the untagged one (or another
+tag) already did with the same settings. One file per run, `evaluations.json`, beside results.json.
+Code changes are not part of the key: after changing the evaluation code, delete that file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from metadiffuser.checkpoint import atomic_write_text
+from metadiffuser.config import Config
+from metadiffuser.methods.registry import agent_of
+from metadiffuser.runs import RunDir
+
+FORMAT = 1
+
+
+def file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def model_files(cfg: Config, run: RunDir, seed: int) -> list[Path]:
+    """The finished checkpoints of a seed (training states excluded), and the evaluated snapshot."""
+    files = sorted(p for p in run.seed_dir(seed).glob("*.safetensors") if not p.name.endswith(".state.safetensors"))
+    if cfg.eval.snapshot:
+        files.append(run.snapshot(seed, "diffusion", cfg.eval.snapshot))
+    return [p for p in files if p.exists()]
+
+
+def evaluation_key(cfg: Config, run: RunDir, seed: int, warm_start: str) -> str:
+    """What one (seed, warm-start) evaluation depends on, as a digest."""
+    index = run.data / "index.json"
+    settings = {
+        "format": FORMAT,
+        "seed": seed,
+        "warm_start": warm_start,
+        "eval": {k: v for k, v in asdict(cfg.eval).items() if k != "warm_starts"},
+        "planner": asdict(cfg.planner),
+        "config_hash": cfg.section_hash(*agent_of(cfg).sections),
+        "data": file_digest(index) if index.exists() else None,
+        "models": {p.name: file_digest(p) for p in model_files(cfg, run, seed)},
+    }
+    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=list).encode()).hexdigest()[:24]
+
+
+class EvaluationCache:
+    """{key: {"record", "timing"}} in one JSON file. Each `put` re-reads and merges the file under a
+    lock before rewriting it atomically, so evaluations of two tags running side by side keep both."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.entries = self._read()
+
+    def _read(self) -> dict[str, dict]:
+        if not self.path.exists():
+            return {}
+        try:
+            stored = json.loads(self.path.read_text())
+        except json.JSONDecodeError:
+            return {}  # a damaged cache costs re-evaluations, never wrong results
+        return dict(stored.get("entries", {})) if stored.get("format") == FORMAT else {}
+
+    def get(self, key: str) -> dict | None:
+        return self.entries.get(key)
+
+    def put(self, key: str, record: dict, timing: dict) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path.with_name(self.path.name + ".lock"), "a+") as fh:
+            try:
+                import fcntl
+
+                fcntl.flock(fh, fcntl.LOCK_EX)  # released when the file closes
+            except ImportError:  # not POSIX: no locking
+                pass
+            self.entries = {**self._read(), **self.entries, key: {"record": record, "timing": timing}}
+            atomic_write_text(self.path, json.dumps({"format": FORMAT, "entries": self.entries}, indent=1))
