@@ -163,3 +163,23 @@ def test_publish_copies_the_tables_under_experiment_env_names_and_names_a_missin
     paths = publish_tables(exp, "point-robot", out, dest)
     assert [p.name for p in paths] == ["main-point-robot.md", "main-point-robot.csv"]
     assert (dest / "main-point-robot.csv").read_text() == "column\nMetaDiffuser\n"
+
+
+def test_arm_seeds_give_the_trained_arms_fewer_seeds_than_the_base():
+    """--arm-seeds: baselines train (and are evaluated) on their own seeds, the base run on --seeds."""
+    from pathlib import Path
+
+    from metadiffuser.experiments.definitions import Arm, Experiment
+    from metadiffuser.experiments.jobs import check_graph
+    from metadiffuser.experiments.runner import plan_experiment
+
+    exp = Experiment("tiny", "generative", "two arms", (Arm("UDiffuser", {"diffusion.beta": 1.0}), Arm("lambda 0", {"planner.lam": 0.0}), Arm("MetaDiffuser")))
+    base = with_overrides(make_config("point-robot", "quick"), {"seeds": (0, 1, 2)})
+    jobs, _ = plan_experiment(exp, base, Path("out"), arm_seeds=(0,))
+    check_graph(jobs)
+    trains = {(j.run.name, j.seed) for j in jobs if j.kind == "train"}
+    assert trains == {("base", 0), ("base", 1), ("base", 2), ("udiffuser", 0)}
+    evals = {j.run.name + (f":{j.tag}" if j.tag else ""): j.cfg.seeds for j in jobs if j.kind == "evaluate"}
+    assert evals["udiffuser"] == (0,) and evals["base"] == (0, 1, 2) and all(s == (0, 1, 2) for k, s in evals.items() if k.startswith("base:"))
+    with pytest.raises(ValueError, match="must be among --seeds"):
+        plan_experiment(exp, base, Path("out"), arm_seeds=(3,))

@@ -132,7 +132,7 @@ def experiment_main(argv: list[str]) -> int:
     from metadiffuser.experiments.runner import publish_tables, run_experiment
     from metadiffuser.runtime import set_threads
 
-    usage = f"usage: metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--out DIR] [--publish DIR] [CONFIG FLAGS]\nNAME: {' '.join(EXPERIMENTS)}"
+    usage = f"usage: metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--arm-seeds 0] [--out DIR] [--publish DIR] [CONFIG FLAGS]\nNAME: {' '.join(EXPERIMENTS)}"
     if _wants_help(argv) and (not argv or argv[0].startswith("-")):
         print(usage)
         return 0
@@ -145,6 +145,9 @@ def experiment_main(argv: list[str]) -> int:
     pre.add_argument("--preset", default="cpu", choices=PRESETS)
     pre.add_argument("--out", type=Path, default=None, help="experiment folder (default runs/experiments/<env>-<preset>)")
     pre.add_argument("--quiet", action="store_true")
+    pre.add_argument(
+        "--arm-seeds", type=int, nargs="+", default=None, help="seeds of the arms that train models of their own (baselines, ablations); default: --seeds; a subset of them"
+    )
     pre.add_argument("--publish", type=Path, default=None, help="also copy the tables to DIR/<experiment>-<env>.md|.csv (e.g. docs/results)")
     pre.add_argument("--executor", default="local", choices=("local", "ray"), help="where the jobs run: here, in order, or as Ray tasks")
     pre.add_argument("--address", default=None, help="--executor ray: the cluster to join (default: start a local one)")
@@ -157,7 +160,8 @@ def experiment_main(argv: list[str]) -> int:
     set_threads(cfg.threads)
     out = known.out or Path("runs") / "experiments" / f"{cfg.env}-{cfg.preset}"
     executor = RayExecutor(known.address, known.ray_num_cpus, known.ray_num_gpus) if known.executor == "ray" else None
-    run_experiment(exp, cfg, out, progress=not known.quiet, executor=executor)
+    arm_seeds = None if known.arm_seeds is None else tuple(known.arm_seeds)
+    run_experiment(exp, cfg, out, progress=not known.quiet, executor=executor, arm_seeds=arm_seeds)
     print((out / f"{exp.name}.md").read_text())
     if known.publish is not None:
         for path in publish_tables(exp, cfg.env, out, known.publish):

@@ -35,12 +35,15 @@ def _eval_only(base: Config, cfg: Config) -> bool:
     return all(a[k] == b[k] for k in a if k not in EVAL_ONLY)
 
 
-def plan_experiment(exp: Experiment, base: Config, out: Path) -> tuple[list[Job], dict[str, Path]]:
+def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[int, ...] | None = None) -> tuple[list[Job], dict[str, Path]]:
     """The jobs that make every arm's results (base run first, then the arms in order), and the
     results.json each arm's row is read from. An arm that changes only planner / evaluation
     settings is a tagged evaluation of the base run; one that trains is a run of its own that
     copies the base run's datasets and context models where they match; arms with the same
-    `Arm.run` share one run."""
+    `Arm.run` share one run. `arm_seeds` (a subset of the base's seeds) are the seeds of the arms that
+    train, so the base run can have more seeds than the baselines where compute is short."""
+    if arm_seeds is not None and not set(arm_seeds) <= set(base.seeds):
+        raise ValueError(f"--arm-seeds {list(arm_seeds)} must be among --seeds {list(base.seeds)}")
     base_root = out / "base"
     jobs: dict[str, Job] = {j.key: j for j in run_jobs(base, base_root)}
     paths: dict[str, Path] = {}
@@ -54,6 +57,8 @@ def plan_experiment(exp: Experiment, base: Config, out: Path) -> tuple[list[Job]
             paths[arm.column] = RunDir(base_root).results(arm.slug)[0]
         else:
             root = out / arm.run_name
+            if arm_seeds is not None:
+                cfg = replace(cfg, seeds=arm_seeds)
             for job in run_jobs(cfg, root, reuse=base_root, base=base_root):
                 jobs.setdefault(job.key, job)
             paths[arm.column] = RunDir(root).results()[0]
@@ -88,7 +93,7 @@ def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
 COLUMNS = ["column", "seeds", "mean_return", "seed_std", "oracle_return", "fraction_of_oracle", "paper_return", "paper_fraction"]
 
 
-def run_experiment(exp: Experiment, base: Config, out: Path, log=print, progress: bool = True, executor=None) -> list[dict]:
+def run_experiment(exp: Experiment, base: Config, out: Path, log=print, progress: bool = True, executor=None, arm_seeds: tuple[int, ...] | None = None) -> list[dict]:
     """Runs the experiment's jobs on `executor` (default: LocalExecutor, here and in order; a
     RayExecutor spreads them over a cluster with the same results), then writes its tables."""
     out = Path(out)
@@ -99,21 +104,21 @@ def run_experiment(exp: Experiment, base: Config, out: Path, log=print, progress
             log(f"[experiment] {exp.name}: {arm.column} skipped (warm-start {arm.warm_start!r} not in --eval.warm_starts)")
             continue
         arms.append(arm)
-    jobs, paths = plan_experiment(replace(exp, arms=tuple(arms)), base, out)
+    jobs, paths = plan_experiment(replace(exp, arms=tuple(arms)), base, out, arm_seeds)
     log(f"[experiment] {exp.name}: {len(jobs)} jobs for {len(arms)} arms: {', '.join(a.column for a in arms)}")
     (executor or LocalExecutor()).run(jobs, log, progress)
     rows = [summarize_arm(exp, arm, paths[arm.column], base.env) for arm in arms]
-    write_tables(exp, base, out, rows)
+    write_tables(exp, base, out, rows, arm_seeds)
     return rows
 
 
-def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict]) -> Path:
+def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict], arm_seeds: tuple[int, ...] | None = None) -> Path:
     columns = COLUMNS + (["success_rate", "oracle_success_rate"] if rows and all("success_rate" in r for r in rows) else [])
     table = markdown_table(rows, columns)
     missing = f"\nNot implemented yet (paper columns): {', '.join(exp.missing)}.\n" if exp.missing else ""
     text = (
         f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n"
-        f"Preset `{base.preset}`, seeds {list(base.seeds)}; mean over seeds of the per-seed mean return on the test "
+        f"Preset `{base.preset}`, seeds {list(base.seeds)}{_arm_seeds_text(base, arm_seeds)}; mean over seeds of the per-seed mean return on the test "
         f"tasks, seed_std = std of the seed means. fraction_of_oracle: ours against our Oracle; paper_fraction: the "
         f"paper's number against its Oracle. Base config: `base/config.json`. {provenance_line(base)}\n"
     )
@@ -121,6 +126,12 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict]) -> 
     atomic_write_text(out / f"{exp.name}.csv", csv_table(rows, columns))
     _plot(exp, base, rows, out / f"{exp.name}.png")
     return out / f"{exp.name}.md"
+
+
+def _arm_seeds_text(base: Config, arm_seeds: tuple[int, ...] | None) -> str:
+    if arm_seeds is None or set(arm_seeds) == set(base.seeds):
+        return ""
+    return f" (arms that train models of their own: seeds {list(arm_seeds)}; the `seeds` column counts each row's)"
 
 
 def publish_tables(exp: Experiment, env: str, out: Path, dest: Path) -> list[Path]:
