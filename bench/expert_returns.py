@@ -2,6 +2,8 @@
 family's test tasks, 200-step episodes, beside the oracle returns the paper reports.
 
 Usage: python bench/expert_returns.py [--envs cheetah-vel cheetah-dir ...] [--episodes 3] [--out FILE.md]
+       [--experts-dir DIR]   experts exported elsewhere (`metadiffuser expert export --dest DIR`), not the shipped ones
+       [--per-task]          also the expert's mean return on each test task (e.g. Cheetah-Dir's two directions)
 
 The paper's oracles were per-task SAC experts on mujoco-py envs; ours is one
 ground-truth-conditioned SAC policy per family on Gymnasium v5 (docs/results.md), so compare
@@ -24,8 +26,10 @@ from metadiffuser.evaluation.rollout import run_episodes
 PAPER_ORACLE = {"cheetah-vel": -32.4, "cheetah-dir": 943.4, "ant-dir": 314.4, "walker-param": 447.2, "hopper-param": 429.6}
 
 
-def family_returns(env: str, episodes: int, seed: int = 0) -> dict:
+def family_returns(env: str, episodes: int, seed: int = 0, experts_dir: Path | None = None) -> dict:
     family = get_family(env)
+    if experts_dir is not None:
+        family.use_experts_from(experts_dir)
     test = family.test_tasks()
     E = episodes
     params = np.stack([test[j // E].params for j in range(len(test) * E)])
@@ -41,6 +45,8 @@ def family_returns(env: str, episodes: int, seed: int = 0) -> dict:
         t0 = time.time()
         r = run_episodes(family, test, pol, E, seed=seed)
         out[name], out[f"{name}_std"], out[f"{name}_s"] = float(r.mean()), float(r.std()), time.time() - t0
+        out[f"{name}_per_task"] = r.reshape(len(test), E).mean(1).tolist()
+    out["tasks"] = [t.params.tolist() for t in test]
     out["info"] = family.expert_info()
     return out
 
@@ -50,13 +56,15 @@ def main() -> None:
     ap.add_argument("--envs", nargs="+", default=list(PAPER_ORACLE))
     ap.add_argument("--episodes", type=int, default=3, help="episodes per test task")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--experts-dir", type=Path, default=None)
+    ap.add_argument("--per-task", action="store_true")
     args = ap.parse_args()
     lines = [
         "| env | expert (Oracle) | medium | random | paper oracle | expert / paper | expert step | medium step |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for env in args.envs:
-        r = family_returns(env, args.episodes)
+        r = family_returns(env, args.episodes, experts_dir=args.experts_dir)
         p = PAPER_ORACLE.get(env)
         frac = (p / r["expert"] if p < 0 else r["expert"] / p) if p is not None else float("nan")
         lines.append(
@@ -64,6 +72,9 @@ def main() -> None:
             f"| {r['info'].get('expert', {}).get('step')} | {r['info'].get('medium', {}).get('step')} |"
         )
         print(lines[-1], flush=True)
+        if args.per_task:
+            for params, ret in zip(r["tasks"], r["expert_per_task"]):
+                print(f"    task {np.round(params, 3).tolist()}: expert {ret:.1f}", flush=True)
     text = "\n".join(lines) + f"\n\n{args.episodes} episodes per test task, 200 steps, deterministic actors.\n"
     print(text)
     if args.out:
