@@ -101,7 +101,7 @@ def read_expert_config(out: Path) -> ExpertConfig:
 # The CORRO variants (the paper's Ant-Dir, Hopper-Param, Walker-Param) train with SBX.
 DEFAULTS: dict[str, dict] = {
     "cheetah-vel": {"steps": 400_000},
-    "cheetah-dir": {"steps": 400_000},
+    "cheetah-dir": {"steps": 400_000, "backend": "sbx"},
     "ant-dir": {"steps": 1_000_000, "backend": "sbx"},
     "hopper-param": {"steps": 600_000, "backend": "sbx", "train_shaping": "healthy"},
     "walker-param": {"steps": 1_000_000, "backend": "sbx"},
