@@ -57,15 +57,15 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     saved = ckpt.read_bytes()
     ckpt.write_bytes(saved[:-1] + bytes([saved[-1] ^ 1]))  # other model bytes: another key
     try:
-        from metadiffuser.evaluation.cache import evaluation_key
+        from metadiffuser.evaluation.cache import evaluation_keys
         from metadiffuser.runs import RunDir, load_config
 
         run = RunDir(out)
         cfg = load_config(run)
-        changed = evaluation_key(cfg, run, 0, "expert")
+        changed = evaluation_keys(cfg, run, 0)["expert"]
     finally:
         ckpt.write_bytes(saved)
-    assert changed != evaluation_key(cfg, run, 0, "expert")
+    assert changed != evaluation_keys(cfg, run, 0)["expert"]
 
     # stage subcommands read the run's config; planner flags go to a tagged report
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "lam0", "--planner.lam", "0"]) == 0

@@ -26,7 +26,7 @@ from metadiffuser.data.collect import collect_task, make_behaviour_policies
 from metadiffuser.data.episodes import QUALITIES
 from metadiffuser.data.storage import load_datasets, read_index, save_collection
 from metadiffuser.evaluation.agent import meta_test
-from metadiffuser.evaluation.cache import EvaluationCache, evaluation_key
+from metadiffuser.evaluation.cache import EvaluationCache, evaluation_keys
 from metadiffuser.evaluation.report import csv_table, make_record, markdown_table, report_markdown, summarize, summary_columns, write_results
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
 from metadiffuser.loading import load_agent
@@ -98,8 +98,9 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool 
     cache = EvaluationCache(run.root / "evaluations.json")
     for seed in cfg.seeds:
         agent = None
+        keys = evaluation_keys(cfg, run, seed)
         for q in cfg.eval.warm_starts:
-            key = evaluation_key(cfg, run, seed, q)
+            key = keys[q]
             if (kept := cache.get(key)) is not None:
                 records.append(kept["record"])
                 timings.append(kept["timing"])

@@ -201,17 +201,15 @@ class TrainRuntime:
 
     def loop(self, desc: str, total: int, step_fn, state: TrainingState, tag: str) -> None:
         every, hook = self.snapshot_every, self.on_snapshot
-        if every <= 0 or hook is None:
-            train_loop(desc, total, step_fn, state, self.save_every, self.progress, self.writer, tag)
-            return
 
         def snapshotting(step: int):
             out = step_fn(step)
-            if (step + 1) % every == 0:
+            if hook is not None and (step + 1) % every == 0:
                 hook(step + 1, state.modules)
             return out
 
-        train_loop(desc, total, snapshotting, state, self.save_every, self.progress, self.writer, tag)
+        fn = snapshotting if every > 0 and hook is not None else step_fn
+        train_loop(desc, total, fn, state, self.save_every, self.progress, self.writer, tag)
 
 
 class StageBusy(RuntimeError):

@@ -59,8 +59,8 @@ class RunDir:
 
     def snapshots(self, seed: int, name: str) -> list[int]:
         """The training steps at which `name` was kept, in order."""
-        found = self.seed_dir(seed).glob(f"snapshots/{name}-*.safetensors")
-        return sorted(int(p.stem.rpartition("-")[2]) for p in found if p.stem.rpartition("-")[2].isdigit())
+        steps = (p.stem.rpartition("-")[2] for p in self.seed_dir(seed).glob(f"snapshots/{name}-*.safetensors"))
+        return sorted(int(s) for s in steps if s.isdigit())
 
     def context_ckpt(self, seed: int) -> Path:
         return self.ckpt(seed, "context")

@@ -40,20 +40,25 @@ def model_files(cfg: Config, run: RunDir, seed: int) -> list[Path]:
     return [p for p in files if p.exists()]
 
 
-def evaluation_key(cfg: Config, run: RunDir, seed: int, warm_start: str) -> str:
-    """What one (seed, warm-start) evaluation depends on, as a digest."""
+def evaluation_keys(cfg: Config, run: RunDir, seed: int) -> dict[str, str]:
+    """{warm start: digest of what that (seed, warm-start) evaluation depends on}; the seed's model files
+    and the data index are read once for all its warm starts."""
     index = run.data / "index.json"
-    settings = {
+    common = {
         "format": FORMAT,
         "seed": seed,
-        "warm_start": warm_start,
         "eval": {k: v for k, v in asdict(cfg.eval).items() if k != "warm_starts"},
         "planner": asdict(cfg.planner),
         "config_hash": cfg.section_hash(*agent_of(cfg).sections),
         "data": file_digest(index) if index.exists() else None,
         "models": {p.name: file_digest(p) for p in model_files(cfg, run, seed)},
     }
-    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=list).encode()).hexdigest()[:24]
+
+    def key(warm_start: str) -> str:
+        blob = json.dumps({**common, "warm_start": warm_start}, sort_keys=True, default=list).encode()
+        return hashlib.sha256(blob).hexdigest()[:24]
+
+    return {q: key(q) for q in cfg.eval.warm_starts}
 
 
 class EvaluationCache:
