@@ -189,3 +189,26 @@ def test_healthy_shaping_ends_training_episodes_on_a_fall_and_pays_for_health():
     assert term1 and steps < 200  # random actions topple it, and the shaped episode ends there
     with pytest.raises(ValueError, match="train_shaping"):
         ExpertConfig(train_shaping="alive")
+
+
+def test_family_task_pool_trains_on_the_familys_own_tasks_only():
+    from metadiffuser.envs import get_family
+    from metadiffuser.experts.sac import TaskSamplingEnv, config_identity
+
+    family = get_family("hopper-param")
+    own = {tuple(t.params) for t in family.all_tasks()}
+    pooled, sampled = TaskSamplingEnv(family, 0, task_pool="family"), TaskSamplingEnv(family, 1)  # seed 0 would replay task_seed 0's draws
+    drawn = set()
+    for _ in range(60):
+        obs, _ = pooled.reset()
+        drawn.add(tuple(pooled.params))
+        assert np.allclose(obs[family.obs_dim :], family.expert_features(pooled.params))  # the features match the task run
+        sampled.reset()
+        assert tuple(sampled.params) not in own
+    assert drawn <= own and len(drawn) > 20  # 60 draws from 40 tasks: most of them, nothing else
+    assert config_identity({**TINY.to_json(), "task_pool": "sampled"}) == config_identity({k: v for k, v in TINY.to_json().items() if k != "task_pool"})
+    assert ExpertConfig(task_pool="family").identity() != ExpertConfig().identity()
+    with pytest.raises(ValueError, match="task_pool"):
+        ExpertConfig(task_pool="train")
+    with pytest.raises(ValueError, match="task_pool"):
+        TaskSamplingEnv(family, 0, task_pool="test")

@@ -65,6 +65,11 @@ class ExpertConfig:
     # training episode when Gymnasium's health check fails and pays +1 per healthy step, so that a
     # benchmark without termination (CORRO's Hopper) does not teach the expert to dive and crawl.
     train_shaping: str = ""
+    # Which tasks the training episodes are drawn from: "sampled", a fresh draw from the family's task
+    # distribution every episode (one expert for any task); "family", the family's own 40 tasks in
+    # turn (train and test, as the paper's per-task experts and its Oracle were trained). A 41-D
+    # continuous space of Hopper dynamics is far harder to cover than 40 of its points.
+    task_pool: str = "sampled"
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -74,6 +79,8 @@ class ExpertConfig:
             raise ValueError(f"unknown SAC backend {self.backend!r}; choose from {BACKENDS}")
         if self.train_shaping not in SHAPINGS:
             raise ValueError(f"unknown train_shaping {self.train_shaping!r}; choose from {SHAPINGS}")
+        if self.task_pool not in TASK_POOLS:
+            raise ValueError(f"unknown task_pool {self.task_pool!r}; choose from {TASK_POOLS}")
 
     def identity(self) -> dict:
         """What a resumed run must share with the run it continues (it may train longer)."""
@@ -83,11 +90,13 @@ class ExpertConfig:
 RESUMABLE_KEYS = ("steps", "eval_every", "threads", "device")
 BACKENDS = ("sb3", "sbx")
 SHAPINGS = ("", "healthy")
+TASK_POOLS = ("sampled", "family")
 
 
 def config_identity(d: dict) -> dict:
-    """The identity of a stored config dict; configs written before backends existed were SB3's."""
-    return {k: v for k, v in json.loads(json.dumps({"backend": "sb3", "train_shaping": "", **d})).items() if k not in RESUMABLE_KEYS}
+    """The identity of a stored config dict; configs written before backends (shapings, task pools)
+    existed were SB3's (unshaped, sampled)."""
+    return {k: v for k, v in json.loads(json.dumps({"backend": "sb3", "train_shaping": "", "task_pool": "sampled", **d})).items() if k not in RESUMABLE_KEYS}
 
 
 def read_expert_config(out: Path) -> ExpertConfig:
@@ -125,13 +134,17 @@ def default_expert_config(env: str) -> ExpertConfig:
 
 
 class TaskSamplingEnv(gym.Env):
-    """A family env whose task is redrawn every episode; the observation carries the task's
-    ground-truth features, so one policy can act well in all of them."""
+    """A family env whose task is redrawn every episode (from the distribution, or from the family's
+    own tasks: `task_pool`); the observation carries the task's ground-truth features, so one policy
+    can act well in all of them."""
 
-    def __init__(self, family: MujocoFamily, seed: int, shaping: str = ""):
+    def __init__(self, family: MujocoFamily, seed: int, shaping: str = "", task_pool: str = "sampled"):
+        if task_pool not in TASK_POOLS:
+            raise ValueError(f"unknown task_pool {task_pool!r}; choose from {TASK_POOLS}")
         self.family, self.shaping = family, shaping
+        self.pool = np.stack([t.params for t in family.all_tasks()]) if task_pool == "family" else None
         self.rng = np.random.default_rng(seed)
-        first = family._sample_params(1, self.rng)[0]
+        first = self._draw()
         self.env = family.make_env(Task(family.name, 0, first))
         self.params = first
         dim = family.obs_dim + family.feature_dim
@@ -142,9 +155,14 @@ class TaskSamplingEnv(gym.Env):
     def _obs(self, obs: np.ndarray) -> np.ndarray:
         return np.concatenate([obs, self.family.expert_features(self.params)]).astype(np.float32)
 
+    def _draw(self) -> np.ndarray:
+        if self.pool is None:
+            return self.family._sample_params(1, self.rng)[0]
+        return self.pool[int(self.rng.integers(len(self.pool)))]
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self.params = self.family._sample_params(1, self.rng)[0]
+        self.params = self._draw()
         self.env.set_params(self.params)
         obs, info = self.env.reset(seed=int(self.rng.integers(2**31)))
         return self._obs(obs), info
@@ -211,7 +229,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    model = make_model(cfg, TaskSamplingEnv(family, cfg.seed, cfg.train_shaping), device)
+    model = make_model(cfg, TaskSamplingEnv(family, cfg.seed, cfg.train_shaping, cfg.task_pool), device)
     state_path = out / "train_state.safetensors"
     start = load_train_state(state_path, model, cfg) if state_path.exists() else 0
     if start >= cfg.steps:
