@@ -1,0 +1,78 @@
+"""How much of a conditioned expert's weakness is the spread of the family's tasks?
+
+Trains the family's SAC expert (its default settings: backend, shaping) on tasks whose parameter
+exponents are scaled by `--scale` (0: every episode is the nominal, unrandomised robot; 1: the
+family's distribution, as `metadiffuser expert train`), and every 10k steps evaluates the actor on
+the nominal task (2 episodes), on the test tasks scaled the same way and on the real test tasks (one
+episode each), with the benchmark's reward. One JSON line per evaluation goes to stdout and `--out`.
+
+    python bench/expert_task_spread.py --env hopper-param --scale 0 --steps 80000 --out hop-nominal.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+import torch
+
+from metadiffuser.data.collect import rollout
+from metadiffuser.envs.base import Task
+from metadiffuser.experts.sac import TaskSamplingEnv, _snapshot, default_expert_config, expert_policy, make_model, mujoco_family
+
+
+class ScaledTasks(TaskSamplingEnv):
+    """Training episodes on the family's distribution with every exponent multiplied by `scale`."""
+
+    def __init__(self, family, seed: int, shaping: str, scale: float):
+        self.scale = scale
+        super().__init__(family, seed, shaping)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed, options=options)  # draws the task (and a reset seed), then scale it
+        self.params = self.params * self.scale
+        self.env.set_params(self.params)
+        obs, info = self.env.reset(seed=int(self.rng.integers(2**31)))
+        return self._obs(obs), info
+
+
+def mean_return(family, tasks: list[Task], policy, n: int, seed: int) -> float:
+    """Mean return of `n` episodes per task; task i's episodes start from seed + i."""
+    return float(np.mean([ep.episode_return for i, t in enumerate(tasks) for ep in rollout(family, t, policy, n, seed + i)]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="hopper-param")
+    ap.add_argument("--scale", type=float, default=0.0)
+    ap.add_argument("--steps", type=int, default=80_000)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    family = mujoco_family(args.env)
+    cfg = dataclasses.replace(default_expert_config(args.env), steps=args.steps, threads=1)
+    torch.set_num_threads(1)
+    model = make_model(cfg, ScaledTasks(family, cfg.seed, cfg.train_shaping, args.scale), "cpu")
+    test = family.test_tasks()
+    nominal = Task(family.name, 0, np.zeros_like(test[0].params))
+    t0 = time.time()
+    for k in range(args.steps // 10_000):
+        model.learn(10_000, reset_num_timesteps=False)
+        policy = expert_policy(family, _snapshot(model, family, cfg))
+        rec = {
+            "step": (k + 1) * 10_000,
+            "nominal": mean_return(family, [nominal], policy, 2, seed=5),
+            "scaled_test": mean_return(family, [Task(t.family, t.index, t.params * args.scale) for t in test], policy, 1, seed=7),
+            "test": mean_return(family, test, policy, 1, seed=7),
+            "seconds": round(time.time() - t0),
+        }
+        print(json.dumps(rec), flush=True)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(json.dumps(rec) + "\n")
+
+
+if __name__ == "__main__":
+    main()
