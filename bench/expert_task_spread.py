@@ -4,9 +4,12 @@ Trains the family's SAC expert (its default settings: backend, shaping) on tasks
 exponents are scaled by `--scale` (0: every episode is the nominal, unrandomised robot; 1: the
 family's distribution, as `metadiffuser expert train`), and every 10k steps evaluates the actor on
 the nominal task (2 episodes), on the test tasks scaled the same way and on the real test tasks (one
-episode each), with the benchmark's reward. One JSON line per evaluation goes to stdout and `--out`.
+episode each), with the benchmark's reward. With `--test-task K` every training episode is test task K
+instead (a per-task expert, as the paper's), and its return on that task is reported too. One JSON
+line per evaluation goes to stdout and `--out`.
 
     python bench/expert_task_spread.py --env hopper-param --scale 0 --steps 80000 --out hop-nominal.jsonl
+    python bench/expert_task_spread.py --env hopper-param --test-task 0 --steps 80000
 """
 
 from __future__ import annotations
@@ -27,13 +30,13 @@ from metadiffuser.experts.sac import TaskSamplingEnv, _snapshot, default_expert_
 class ScaledTasks(TaskSamplingEnv):
     """Training episodes on the family's distribution with every exponent multiplied by `scale`."""
 
-    def __init__(self, family, seed: int, shaping: str, scale: float):
-        self.scale = scale
+    def __init__(self, family, seed: int, shaping: str, scale: float, fixed: np.ndarray | None = None):
+        self.scale, self.fixed = scale, fixed
         super().__init__(family, seed, shaping)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)  # draws the task (and a reset seed), then scale it
-        self.params = self.params * self.scale
+        self.params = self.params * self.scale if self.fixed is None else self.fixed
         self.env.set_params(self.params)
         obs, info = self.env.reset(seed=int(self.rng.integers(2**31)))
         return self._obs(obs), info
@@ -49,13 +52,15 @@ def main() -> None:
     ap.add_argument("--env", default="hopper-param")
     ap.add_argument("--scale", type=float, default=0.0)
     ap.add_argument("--steps", type=int, default=80_000)
+    ap.add_argument("--test-task", type=int, default=None, help="train on this test task only (a per-task expert)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     family = mujoco_family(args.env)
     cfg = dataclasses.replace(default_expert_config(args.env), steps=args.steps, threads=1)
     torch.set_num_threads(1)
-    model = make_model(cfg, ScaledTasks(family, cfg.seed, cfg.train_shaping, args.scale), "cpu")
     test = family.test_tasks()
+    own = test[args.test_task] if args.test_task is not None else None
+    model = make_model(cfg, ScaledTasks(family, cfg.seed, cfg.train_shaping, args.scale, None if own is None else own.params), "cpu")
     nominal = Task(family.name, 0, np.zeros_like(test[0].params))
     t0 = time.time()
     for k in range(args.steps // 10_000):
@@ -66,6 +71,7 @@ def main() -> None:
             "nominal": mean_return(family, [nominal], policy, 2, seed=5),
             "scaled_test": mean_return(family, [Task(t.family, t.index, t.params * args.scale) for t in test], policy, 1, seed=7),
             "test": mean_return(family, test, policy, 1, seed=7),
+            **({} if own is None else {"own_task": mean_return(family, [own], policy, 3, seed=11)}),
             "seconds": round(time.time() - t0),
         }
         print(json.dumps(rec), flush=True)
