@@ -103,8 +103,8 @@ QUICK_MANY_TASKS = {"data.episodes_per_task": 1}  # Meta-World's 50 training goa
 # MuJoCo families on 2 CPU cores: 200-step episodes and 16-32-step plans need a deeper U-Net (three
 # levels) and more steps than Point-Robot, and fewer episodes per task. Cost on one of this machine's
 # cores (docs/results.md, "Where a MuJoCo run's time goes"): Cheetah-Vel (H = 16) ~80 min per seed,
-# Ant-Dir (H = 32) ~3 h (collect 9 min once per family, pretrain 12, diffusion 30k steps at 4-6 steps/s,
-# evaluation ~12 min per warm start with DDIM 10 steps, 2-3x that with DDPM).
+# Ant-Dir (H = 32) ~3.5 h (collect 9 min once per family, pretrain 12, diffusion 30k steps 2.1 h at
+# 4-6 steps/s, evaluation ~23 min per warm start with DDPM, ~11 with DDIM 10 steps).
 MUJOCO_CPU = {
     "data.episodes_per_task": 20,
     "data.warm_start_episodes": 5,
