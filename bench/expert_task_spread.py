@@ -5,8 +5,10 @@ exponents are scaled by `--scale` (0: every episode is the nominal, unrandomised
 family's distribution, as `metadiffuser expert train`), and every 10k steps evaluates the actor on
 the nominal task (2 episodes), on the test tasks scaled the same way and on the real test tasks (one
 episode each), with the benchmark's reward. With `--test-task K` every training episode is test task K
-instead (a per-task expert, as the paper's), and its return on that task is reported too. One JSON
-line per evaluation goes to stdout and `--out`.
+instead (a per-task expert, as the paper's), and its return on that task is reported too (the
+scaled-test column is then left out). `--set key=value` changes a field of the family's ExpertConfig
+(e.g. CORRO's recipe: `--set ent_coef=0.2 --set train_freq=2 --set train_shaping=`). One JSON line per
+evaluation goes to stdout and `--out`.
 
     python bench/expert_task_spread.py --env hopper-param --scale 0 --steps 80000 --out hop-nominal.jsonl
     python bench/expert_task_spread.py --env hopper-param --test-task 0 --steps 80000
@@ -24,7 +26,7 @@ import torch
 
 from metadiffuser.data.collect import rollout
 from metadiffuser.envs.base import Task
-from metadiffuser.experts.sac import TaskSamplingEnv, _snapshot, default_expert_config, expert_policy, make_model, mujoco_family
+from metadiffuser.experts.sac import ExpertConfig, TaskSamplingEnv, _snapshot, default_expert_config, expert_policy, make_model, mujoco_family
 
 
 class ScaledTasks(TaskSamplingEnv):
@@ -47,16 +49,31 @@ def mean_return(family, tasks: list[Task], policy, n: int, seed: int) -> float:
     return float(np.mean([ep.episode_return for i, t in enumerate(tasks) for ep in rollout(family, t, policy, n, seed + i)]))
 
 
+def with_settings(cfg: ExpertConfig, settings: list[str]) -> ExpertConfig:
+    """`cfg` with `key=value` overrides, each value parsed as the field's current type."""
+    fields = {f.name for f in dataclasses.fields(cfg)}
+    changes: dict = {}
+    for item in settings:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise SystemExit(f"--set {item!r}: expected key=value with key one of {sorted(fields)}")
+        current = getattr(cfg, key)
+        changes[key] = tuple(int(v) for v in value.split(",")) if isinstance(current, tuple) else type(current)(value)
+    return dataclasses.replace(cfg, **changes)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", default="hopper-param")
     ap.add_argument("--scale", type=float, default=0.0)
     ap.add_argument("--steps", type=int, default=80_000)
     ap.add_argument("--test-task", type=int, default=None, help="train on this test task only (a per-task expert)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="change an ExpertConfig field (repeatable)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     family = mujoco_family(args.env)
-    cfg = dataclasses.replace(default_expert_config(args.env), steps=args.steps, threads=1)
+    cfg = with_settings(dataclasses.replace(default_expert_config(args.env), steps=args.steps, threads=1), args.set)
+    print(json.dumps({"config": cfg.to_json(), "scale": args.scale, "test_task": args.test_task}), flush=True)
     torch.set_num_threads(1)
     test = family.test_tasks()
     own = test[args.test_task] if args.test_task is not None else None
@@ -69,7 +86,7 @@ def main() -> None:
         rec = {
             "step": (k + 1) * 10_000,
             "nominal": mean_return(family, [nominal], policy, 2, seed=5),
-            "scaled_test": mean_return(family, [Task(t.family, t.index, t.params * args.scale) for t in test], policy, 1, seed=7),
+            **({"scaled_test": mean_return(family, [Task(t.family, t.index, t.params * args.scale) for t in test], policy, 1, seed=7)} if own is None else {}),
             "test": mean_return(family, test, policy, 1, seed=7),
             **({} if own is None else {"own_task": mean_return(family, [own], policy, 3, seed=11)}),
             "seconds": round(time.time() - t0),

@@ -212,3 +212,32 @@ def test_family_task_pool_trains_on_the_familys_own_tasks_only():
         ExpertConfig(task_pool="train")
     with pytest.raises(ValueError, match="task_pool"):
         TaskSamplingEnv(family, 0, task_pool="test")
+
+
+@pytest.mark.parametrize("backend", ["sb3", "sbx"])
+def test_a_fixed_entropy_coefficient_and_fewer_updates_train_and_resume(trained, backend, tmp_path):
+    """CORRO's expert recipe (alpha fixed at 0.2, one update per 2 env steps) on either backend: half
+    the updates of the default, a state without an entropy optimiser that still resumes."""
+    if backend == "sbx":
+        pytest.importorskip("sbx")
+    cfg = ExpertConfig(**{**TINY.to_json(), "hidden": TINY.hidden, "backend": backend, "ent_coef": "0.2", "train_freq": 2})
+    train_expert(cfg, tmp_path, log=lambda *_: None, progress=False)
+    meta = json.loads((tmp_path / "train_state.json").read_text())
+    if backend == "sb3":  # SB3 updates once per rollout that ends past learning_starts (100): steps 101-399 by default (299), every other step here (149)
+        assert json.loads((trained / "train_state.json").read_text())["n_updates"] == 299 and meta["n_updates"] == 149
+    train_expert(ExpertConfig(**{**cfg.to_json(), "hidden": TINY.hidden, "steps": 600}), tmp_path, log=lambda *_: None, progress=False)
+    assert [r["step"] for r in read_progress(tmp_path)] == [200, 400, 600]
+    with pytest.raises(ValueError, match="another config"):  # the default (tuned alpha) cannot continue it
+        train_expert(ExpertConfig(**{**TINY.to_json(), "hidden": TINY.hidden, "backend": backend, "steps": 800}), tmp_path, log=lambda *_: None, progress=False)
+
+
+def test_entropy_and_update_settings_are_checked_and_old_configs_read_as_the_defaults():
+    from metadiffuser.experts.sac import config_identity
+
+    for bad in ("0", "-0.1", "alpha"):
+        with pytest.raises(ValueError, match="ent_coef"):
+            ExpertConfig(ent_coef=bad)
+    with pytest.raises(ValueError, match="train_freq"):
+        ExpertConfig(train_freq=0)
+    old = {k: v for k, v in TINY.to_json().items() if k not in ("ent_coef", "train_freq", "gradient_steps")}
+    assert config_identity(old) == TINY.identity()

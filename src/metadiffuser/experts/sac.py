@@ -70,6 +70,13 @@ class ExpertConfig:
     # turn (train and test, as the paper's per-task experts and its Oracle were trained). A 41-D
     # continuous space of Hopper dynamics is far harder to cover than 40 of its points.
     task_pool: str = "sampled"
+    # SAC's entropy coefficient: "auto" (tuned to a target entropy, SB3's default) or a fixed number
+    # such as "0.2" (CORRO's expert scripts: alpha 0.2, no tuning).
+    ent_coef: str = "auto"
+    # Gradient steps per `train_freq` env steps: 1 / 1 is one update per env step; CORRO's scripts
+    # collect 2 episodes, then update 200 times (one update per 2 env steps: train_freq 2).
+    train_freq: int = 1
+    gradient_steps: int = 1
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -81,6 +88,9 @@ class ExpertConfig:
             raise ValueError(f"unknown train_shaping {self.train_shaping!r}; choose from {SHAPINGS}")
         if self.task_pool not in TASK_POOLS:
             raise ValueError(f"unknown task_pool {self.task_pool!r}; choose from {TASK_POOLS}")
+        sac_ent_coef(self.ent_coef)
+        if self.train_freq < 1 or self.gradient_steps < 1:
+            raise ValueError(f"train_freq and gradient_steps must be >= 1, got {self.train_freq} and {self.gradient_steps}")
 
     def identity(self) -> dict:
         """What a resumed run must share with the run it continues (it may train longer)."""
@@ -88,15 +98,31 @@ class ExpertConfig:
 
 
 RESUMABLE_KEYS = ("steps", "eval_every", "threads", "device")
+# What a stored config that predates a field meant by its absence.
+LEGACY_DEFAULTS = {"backend": "sb3", "train_shaping": "", "task_pool": "sampled", "ent_coef": "auto", "train_freq": 1, "gradient_steps": 1}
 BACKENDS = ("sb3", "sbx")
 SHAPINGS = ("", "healthy")
 TASK_POOLS = ("sampled", "family")
 
 
+def sac_ent_coef(value: str) -> str | float:
+    """ExpertConfig.ent_coef as the SAC libraries take it: "auto" (or "auto_<init>") or a positive float."""
+    if value == "auto" or value.startswith("auto_"):
+        return value
+    try:
+        alpha = float(value)
+    except ValueError:
+        alpha = -1.0
+    if not alpha > 0:
+        raise ValueError(f"ent_coef must be 'auto' or a positive number, got {value!r}")
+    return alpha
+
+
 def config_identity(d: dict) -> dict:
-    """The identity of a stored config dict; configs written before backends (shapings, task pools)
-    existed were SB3's (unshaped, sampled)."""
-    return {k: v for k, v in json.loads(json.dumps({"backend": "sb3", "train_shaping": "", "task_pool": "sampled", **d})).items() if k not in RESUMABLE_KEYS}
+    """The identity of a stored config dict; configs written before backends (shapings, task pools,
+    entropy and update settings) existed were SB3's (unshaped, sampled, auto entropy, 1 update per step)."""
+    full = {**LEGACY_DEFAULTS, **d}
+    return {k: v for k, v in json.loads(json.dumps(full)).items() if k not in RESUMABLE_KEYS}
 
 
 def read_expert_config(out: Path) -> ExpertConfig:
@@ -207,6 +233,9 @@ def make_model(cfg: ExpertConfig, env: gym.Env, device: str | torch.device):
         batch_size=cfg.batch_size,
         tau=cfg.tau,
         gamma=cfg.gamma,
+        ent_coef=sac_ent_coef(cfg.ent_coef),
+        train_freq=cfg.train_freq,
+        gradient_steps=cfg.gradient_steps,
         policy_kwargs={"net_arch": list(cfg.hidden)},
         seed=cfg.seed,
         verbose=0,

@@ -20,21 +20,28 @@ from metadiffuser.resume import load_optimizer, optimizer_tensors
 def _sb3_tensors(model) -> tuple[dict[str, torch.Tensor], dict]:
     tensors = {f"policy.{k}": v for k, v in model.policy.state_dict().items()}
     groups: dict[str, list] = {}
-    for name, opt in (("actor_opt", model.actor.optimizer), ("critic_opt", model.critic.optimizer), ("ent_opt", model.ent_coef_optimizer)):
+    for name, opt in _sb3_optimizers(model):
         t, g = optimizer_tensors(name, opt)
         tensors.update(t)
         groups[name] = g
-    tensors["log_ent_coef"] = model.log_ent_coef.detach()
+    if model.ent_coef_optimizer is not None:  # a fixed entropy coefficient has no state to keep
+        tensors["log_ent_coef"] = model.log_ent_coef.detach()
     return tensors, groups
+
+
+def _sb3_optimizers(model) -> list[tuple[str, Any]]:
+    """SB3 SAC's optimisers; the entropy one exists only when the coefficient is tuned."""
+    opts = [("actor_opt", model.actor.optimizer), ("critic_opt", model.critic.optimizer)]
+    return opts + ([("ent_opt", model.ent_coef_optimizer)] if model.ent_coef_optimizer is not None else [])
 
 
 def _load_sb3_tensors(model, tensors: dict[str, torch.Tensor], groups: dict) -> None:
     model.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("policy.")})
-    load_optimizer("actor_opt", model.actor.optimizer, tensors, groups["actor_opt"])
-    load_optimizer("critic_opt", model.critic.optimizer, tensors, groups["critic_opt"])
-    load_optimizer("ent_opt", model.ent_coef_optimizer, tensors, groups["ent_opt"])
-    with torch.no_grad():
-        model.log_ent_coef.copy_(tensors["log_ent_coef"])
+    for name, opt in _sb3_optimizers(model):
+        load_optimizer(name, opt, tensors, groups[name])
+    if model.ent_coef_optimizer is not None:
+        with torch.no_grad():
+            model.log_ent_coef.copy_(tensors["log_ent_coef"])
 
 
 def _make_sb3(env, device, threads: int, **kwargs):
