@@ -7,7 +7,7 @@ import torch
 
 from metadiffuser.diffusion.process import GaussianDiffusion, pin
 from metadiffuser.diffusion.schedule import cosine_alpha_bar, cosine_betas, linear_betas, make_betas
-from metadiffuser.diffusion.solvers import SolverOptions, sample, timesteps
+from metadiffuser.diffusion.solvers import LOWER_ORDER_FINAL_BELOW, SolverOptions, dpm_solver_2m_step, sample, timesteps
 
 
 def test_cosine_schedule_matches_closed_form():
@@ -116,6 +116,28 @@ def test_deterministic_solvers_follow_the_probability_flow_ode():
         assert err[solver, 50] < err[solver, 10] < err[solver, 5]
     assert err["dpm++2m", 10] < 0.5 * err["ddim", 10]
     assert err["dpm++2m", 10] < 0.05  # (0.040 measured; DDIM-10: 0.27)
+
+
+def test_dpm_solver_first_order_step_is_ddims_and_lower_order_final_takes_it_last():
+    """DPM-Solver++'s first-order step is DDIM's (eta 0) in closed form; `lower_order_final` takes it for the
+    last step of chains shorter than LOWER_ORDER_FINAL_BELOW steps, and changes nothing in longer ones."""
+    d = GaussianDiffusion(100, "cosine")
+    x, x0 = torch.randn(5, 3, 2), torch.randn(5, 3, 2)
+    for k, kn in ((99, 60), (40, 10), (10, 0)):
+        ab_t, ab_n = d.alpha_bar[k], d.alpha_bar[kn]
+        eps = (x - ab_t.sqrt() * x0) / (1 - ab_t).sqrt()
+        step, _ = dpm_solver_2m_step(x, x0, None, None, ab_t, ab_n)
+        assert torch.allclose(step, ab_n.sqrt() * x0 + (1 - ab_n).sqrt() * eps, atol=1e-5)
+    fn = _gaussian_denoiser(d, 0.7, 0.3)
+    xK = torch.linspace(-2.5, 2.5, 11).reshape(11, 1, 1)
+
+    def run(solver, n, lof=False):
+        return sample(fn, d, torch.zeros_like(xK), torch.zeros(1, 1), SolverOptions(solver, sample_steps=n, lower_order_final=lof), x_init=xK)
+
+    assert torch.allclose(run("dpm++2m", 3, lof=True), run("ddim", 3), atol=1e-6)  # both steps first-order
+    assert not torch.allclose(run("dpm++2m", 3), run("ddim", 3), atol=1e-4)
+    assert not torch.allclose(run("dpm++2m", 10, lof=True), run("dpm++2m", 10), atol=1e-4)
+    assert torch.equal(run("dpm++2m", LOWER_ORDER_FINAL_BELOW, lof=True), run("dpm++2m", LOWER_ORDER_FINAL_BELOW))
 
 
 def test_ddim_eta_one_matches_ddpm_posterior_variance():

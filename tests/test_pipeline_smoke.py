@@ -66,6 +66,21 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     finally:
         ckpt.write_bytes(saved)
     assert changed != evaluation_keys(cfg, run, 0)["expert"]
+    # a planner field added later keys old evaluations as before at its old value, and anew at another
+    import dataclasses
+
+    from metadiffuser.config import PLANNER_ADDED_FIELDS
+    from metadiffuser.experiments.jobs import have_results
+
+    lof = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, lower_order_final=True))
+    assert evaluation_keys(lof, run, 0)["expert"] != evaluation_keys(cfg, run, 0)["expert"]
+    records = json.loads(first)
+    assert have_results(out / "results.json", cfg) and not have_results(out / "results.json", lof)
+    for r in records:
+        for k in PLANNER_ADDED_FIELDS:
+            del r["planner"][k]  # as results.json read before the field existed
+    (tmp_path / "old.json").write_text(json.dumps(records))
+    assert have_results(tmp_path / "old.json", cfg)
 
     # stage subcommands read the run's config; planner flags go to a tagged report
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "lam0", "--planner.lam", "0"]) == 0

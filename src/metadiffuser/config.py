@@ -110,6 +110,14 @@ class PlannerConfig:
     n_candidates: int = 4  # plans per step; the one with the highest predicted return is executed
     temperature: float = 1.0
     clip_denoised: float | None = 5.0
+    # DPM-Solver++(2M) only: the last step at first order below 15 steps, as the reference implementation
+    # does; off, since on trained models it moved plans further from the ODE's (bench/solver_error.py)
+    lower_order_final: bool = False
+
+
+# Planner fields added after evaluations were cached, with the value that reproduces the code before
+# them: evaluation keys leave them out at that value, so adding a field never invalidates old results.
+PLANNER_ADDED_FIELDS: dict[str, object] = {"lower_order_final": False}
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,9 @@ class SolverOptions:
     # which vanishes in the last steps, and is capped at scale * g in the first: `guided_eps`); "x0": x0_hat +=
     # scale * g at every guided step
     guide_space: str = "eps"
+    # DPM-Solver++(2M): take the last step (into k = 0) at first order when the chain has fewer than
+    # LOWER_ORDER_FINAL_BELOW steps, as the reference implementation does (its `lower_order_final`)
+    lower_order_final: bool = False
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -69,6 +72,7 @@ def randn_on(shape: torch.Size, device: torch.device, generator: torch.Generator
     return torch.randn(shape, device=generator.device, generator=generator).to(device)
 
 
+LOWER_ORDER_FINAL_BELOW = 15  # the reference implementation's threshold for `lower_order_final`
 GUIDE_MAX_X0_GAIN = 1.0  # the eps-space guide moves x0 by at most guide_scale x this x the gradient
 
 
@@ -160,6 +164,8 @@ def sample(
             sigma = opts.eta * ((1 - ab_next) / (1 - ab[k]) * (1 - ab[k] / ab_next)).clamp(min=0).sqrt()
             x = ab_next.sqrt() * x0 + (1 - ab_next - sigma**2).clamp(min=0).sqrt() * eps + opts.temperature * sigma * noise
         else:
+            if opts.lower_order_final and i == len(ks) - 2 and len(ks) < LOWER_ORDER_FINAL_BELOW:
+                x0_prev = None  # the last step at first order (DDIM's)
             x, h_prev = dpm_solver_2m_step(x, x0, x0_prev, h_prev, ab[k], ab[k_next])
             x0_prev = x0
         x = pin(x, cond, mask)

@@ -25,7 +25,7 @@ import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from metadiffuser.config import Config
+from metadiffuser.config import PLANNER_ADDED_FIELDS, Config
 from metadiffuser.evaluation.report import read_results
 from metadiffuser.runs import RunDir
 
@@ -56,7 +56,8 @@ def have_results(path: Path, cfg: Config) -> bool:
     recs = read_results(path)
     want = {(s, q) for s in cfg.seeds for q in cfg.eval.warm_starts}
     planner = json.loads(json.dumps(cfg.to_json()["planner"]))  # as results.json stores it (tuples as lists)
-    got = {(r["seed"], r["warm_start"]) for r in recs if r.get("planner") == planner}
+    # results written before a planner field existed ran with its PLANNER_ADDED_FIELDS value
+    got = {(r["seed"], r["warm_start"]) for r in recs if r.get("planner") is not None and {**PLANNER_ADDED_FIELDS, **r["planner"]} == planner}
     return want <= got
 
 

@@ -32,6 +32,7 @@ def solver_options(cfg: PlannerConfig) -> SolverOptions:
         guide_on=cfg.guide_on,
         t_stopgrad=cfg.t_stopgrad,
         guide_space=cfg.guide_space,
+        lower_order_final=cfg.lower_order_final,
     )
 
 
