@@ -231,6 +231,24 @@ def test_a_fixed_entropy_coefficient_and_fewer_updates_train_and_resume(trained,
         train_expert(ExpertConfig(**{**TINY.to_json(), "hidden": TINY.hidden, "backend": backend, "steps": 800}), tmp_path, log=lambda *_: None, progress=False)
 
 
+def test_rollouts_of_several_steps_still_evaluate_and_save_every_eval_every_steps(tmp_path):
+    """With train_freq 3, rollouts end at multiples of 3 (and a run resumed at an odd step never ends one
+    at a multiple of eval_every): the evaluation, snapshot and state come at the first rollout end past
+    each multiple, and at the end of the run."""
+    from metadiffuser.experts.sac import evaluation_due
+
+    assert evaluation_due(199, 201, 200, 400) and not evaluation_due(201, 204, 200, 400)
+    assert evaluation_due(399, 402, 200, 400) and evaluation_due(548263, 550001, 10_000, 600_000)
+    assert not evaluation_due(402, 405, 200, 400)  # past the end already: only the first crossing counts
+    cfg = ExpertConfig(**{**TINY.to_json(), "hidden": TINY.hidden, "train_freq": 3})
+    train_expert(cfg, tmp_path, log=lambda *_: None, progress=False)
+    assert [r["step"] for r in read_progress(tmp_path)] == [201, 402]
+    assert json.loads((tmp_path / "train_state.json").read_text())["num_timesteps"] == 402
+    train_expert(ExpertConfig(**{**cfg.to_json(), "hidden": TINY.hidden, "steps": 600}), tmp_path, log=lambda *_: None, progress=False)
+    assert [r["step"] for r in read_progress(tmp_path)] == [201, 402, 600]
+    assert sorted(p.name for p in (tmp_path / "snapshots").glob("*.safetensors"))[-1] == "step_00000600.safetensors"
+
+
 def test_entropy_and_update_settings_are_checked_and_old_configs_read_as_the_defaults():
     from metadiffuser.experts.sac import config_identity
 

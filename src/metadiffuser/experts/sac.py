@@ -154,6 +154,13 @@ def mujoco_family(env: str) -> MujocoFamily:
     return family
 
 
+def evaluation_due(prev: int, n: int, every: int, total: int) -> bool:
+    """Whether the rollout that ran steps prev+1..n passed a multiple of `every` (or the end):
+    rollouts of `train_freq` > 1 steps, or a run resumed at an odd step, end at steps that
+    never are one."""
+    return n // every > prev // every or (n >= total > prev)
+
+
 def default_expert_config(env: str) -> ExpertConfig:
     mujoco_family(env)
     return ExpertConfig(env=env, **DEFAULTS.get(env, {"steps": 300_000}))
@@ -275,13 +282,18 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
         """Progress every step; evaluation and checkpoint at rollout end, when the step's
         transition is already in the replay buffer (SB3 stores it after `_on_step`)."""
 
+        def __init__(self) -> None:
+            super().__init__()
+            self.last = start  # the step of the previous rollout end
+
         def _on_step(self) -> bool:
             bar.update(1)
             return not stop.requested  # False ends model.learn after this step
 
         def _on_rollout_end(self) -> None:
-            n = self.model.num_timesteps
-            if n % cfg.eval_every == 0 or n == cfg.steps:
+            n, prev = self.model.num_timesteps, self.last
+            self.last = n
+            if evaluation_due(prev, n, cfg.eval_every, cfg.steps):
                 actor = _snapshot(self.model, family, cfg)
                 ret = evaluate_policy(family, expert_policy(family, actor))
                 save_actor(out / "snapshots" / f"step_{n:08d}.safetensors", actor, {"family": cfg.env, "step": n, "eval_return": ret})
