@@ -138,7 +138,9 @@ DEFAULTS: dict[str, dict] = {
     "cheetah-vel": {"steps": 400_000},
     "cheetah-dir": {"steps": 400_000, "backend": "sbx"},
     "ant-dir": {"steps": 1_000_000, "backend": "sbx"},
-    "hopper-param": {"steps": 600_000, "backend": "sbx", "train_shaping": "healthy"},
+    # Hopper-Param: CORRO's own recipe (alpha 0.2, one update per 2 env steps, 10k random steps first),
+    # on the family's 40 tasks: best 164.5 at 580k, against 99.7 for the old recipe (docs/results.md)
+    "hopper-param": {"steps": 600_000, "backend": "sbx", "task_pool": "family", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
     "walker-param": {"steps": 1_000_000, "backend": "sbx"},
     "ant-dir-pearl": {"steps": 1_000_000},
     "hopper-param-pearl": {"steps": 300_000},
