@@ -244,8 +244,10 @@ def test_rollouts_of_several_steps_still_evaluate_and_save_every_eval_every_step
     train_expert(cfg, tmp_path, log=lambda *_: None, progress=False)
     assert [r["step"] for r in read_progress(tmp_path)] == [201, 402]
     assert json.loads((tmp_path / "train_state.json").read_text())["num_timesteps"] == 402
-    train_expert(ExpertConfig(**{**cfg.to_json(), "hidden": TINY.hidden, "steps": 600}), tmp_path, log=lambda *_: None, progress=False)
+    logs: list[str] = []
+    train_expert(ExpertConfig(**{**cfg.to_json(), "hidden": TINY.hidden, "steps": 600}), tmp_path, log=logs.append, progress=False)
     assert [r["step"] for r in read_progress(tmp_path)] == [201, 402, 600]
+    assert "resuming hopper-param at step 402" in logs[0] and "trained to step 600" in logs[-1]
     assert sorted(p.name for p in (tmp_path / "snapshots").glob("*.safetensors"))[-1] == "step_00000600.safetensors"
 
 

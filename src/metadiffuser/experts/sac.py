@@ -317,4 +317,5 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
     finally:
         bar.close()
         writer.close()
+    log(f"[expert] {cfg.env} trained to step {model.num_timesteps}; `metadiffuser expert export --env {cfg.env} --out {out}` ships its best snapshot")
     return out
