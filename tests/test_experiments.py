@@ -37,6 +37,30 @@ def test_overrides_and_definitions():
     assert paper_fraction("main", "cheetah-vel", "MetaDiffuser") == pytest.approx(32.4 / 45.9)
 
 
+def test_a_finished_run_with_other_evaluation_settings_becomes_a_tagged_evaluation(tmp_path):
+    import json
+
+    from metadiffuser.experiments.jobs import run_jobs, settings_tag, split_evaluation
+
+    stored = make_config("point-robot", "quick")
+    root = tmp_path / "run"
+    root.mkdir()
+    (root / "config.json").write_text(json.dumps(stored.to_json()))
+    ddim = with_overrides(stored, {"planner.solver": "ddim", "planner.sample_steps": 10, "eval.warm_starts": ("expert",), "seeds": (0, 1)})
+    train_cfg, tag = split_evaluation(ddim, root)
+    assert tag == "sample_steps-10.solver-ddim.warm_starts-expert"
+    assert train_cfg.planner == stored.planner and train_cfg.eval == stored.eval and train_cfg.seeds == (0, 1)
+    jobs = run_jobs(ddim, root)
+    assert [j.kind for j in jobs] == ["prepare", "train", "train", "evaluate"] and jobs[-1].tag == tag and jobs[-1].cfg == ddim
+    assert all(j.cfg == train_cfg for j in jobs[:-1])
+    assert split_evaluation(with_overrides(stored, {"seeds": (3,)}), root)[1] == ""  # same settings: untagged
+    other = with_overrides(ddim, {"diffusion.steps": 7})  # trains something else: no tag, the config guard will refuse it
+    assert split_evaluation(other, root) == (other, "")
+    assert split_evaluation(ddim, tmp_path / "new") == (ddim, "")  # a new directory takes the config as it is
+    long = settings_tag(stored, with_overrides(stored, {"planner.omega": 3.5, "planner.lam": 0.25, "planner.guide_scale": 4.0, "planner.n_candidates": 9, "planner.t_stopgrad": 1}))
+    assert len(long) <= 60 and long.startswith("guide_scale-4.0.lam-0.25") and all(c.isalnum() or c in "._+-" for c in long)
+
+
 def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     out = tmp_path / "exp"
     assert main(["experiment", "dual-guide", "--out", str(out), *FAST]) == 0
@@ -56,6 +80,18 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     log = capsys.readouterr().out
     work = [line for line in log.splitlines() if line.startswith(("[train]", "[pretrain]", "[evaluate]", "[collect]")) and "skipping" not in line]
     assert not work, work
+    # other planner settings: the finished runs are evaluated again under a tag named for them; nothing
+    # is trained, the runs' own configs and results stay as they were
+    assert main(["experiment", "generative", "--out", str(out), *FAST, "--planner.solver", "ddim", "--planner.sample-steps", "3"]) == 0
+    log = capsys.readouterr().out
+    work = [line for line in log.splitlines() if line.startswith(("[train]", "[pretrain]", "[collect]")) and "skipping" not in line]
+    assert not work, work
+    for arm in ("base", "udiffuser", "cvae-planner"):
+        recs = json.loads((out / arm / "results-sample_steps-3.solver-ddim.json").read_text())
+        assert {(r["planner"]["solver"], r["planner"]["sample_steps"]) for r in recs} == {("ddim", 3)}
+        assert json.loads((out / arm / "config.json").read_text())["planner"]["solver"] == "ddpm"
+        assert {r["planner"]["solver"] for r in json.loads((out / arm / "results.json").read_text())} == {"ddpm"}
+    assert "| UDiffuser |" in (out / "generative.md").read_text()
     # Ours+GT: the goal itself is the context, in training and at test time
     assert main(["experiment", "representation", "--out", str(out), *FAST]) == 0
     assert "| Ours+GT |" in (out / "representation.md").read_text()

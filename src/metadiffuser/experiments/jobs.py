@@ -21,13 +21,14 @@ The run directories must be on a filesystem every worker sees (a shared disk on 
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from metadiffuser.config import PLANNER_ADDED_FIELDS, Config
+from metadiffuser.config import PLANNER_ADDED_FIELDS, RUNTIME_KEYS, Config
 from metadiffuser.evaluation.report import read_results
-from metadiffuser.runs import RunDir
+from metadiffuser.runs import RunDir, load_config
 
 
 @dataclass(frozen=True)
@@ -61,14 +62,60 @@ def have_results(path: Path, cfg: Config) -> bool:
     return want <= got
 
 
+EVAL_ONLY = ("planner", "eval", *RUNTIME_KEYS)  # what an evaluation may change without retraining
+EVAL_SECTIONS = ("planner", "eval")
+
+
+def eval_only(base: Config, cfg: Config) -> bool:
+    """cfg trains exactly what base trains (it may evaluate differently)."""
+    a, b = base.to_json(), cfg.to_json()
+    return all(a[k] == b[k] for k in a if k not in EVAL_ONLY)
+
+
+def settings_tag(stored: Config, cfg: Config) -> str:
+    """A results tag named for the planner / evaluation settings in which cfg differs from stored
+    ("" where none does), e.g. "solver-ddim.sample_steps-10"; long ones end in a hash instead."""
+    a, b = stored.to_json(), cfg.to_json()
+    parts = []
+    for sec in EVAL_SECTIONS:
+        for k in sorted(b[sec]):
+            if a[sec].get(k) != b[sec][k]:
+                v = b[sec][k]
+                text = "+".join(map(str, v)) if isinstance(v, list | tuple) else str(v)
+                parts.append(f"{k}-{text}")
+    tag = "".join(c if c.isalnum() or c in "._+-" else "_" for c in ".".join(parts))
+    if len(tag) > 60:
+        digest = hashlib.sha256(json.dumps({s: b[s] for s in EVAL_SECTIONS}, sort_keys=True).encode()).hexdigest()[:8]
+        tag = f"{tag[:50]}.{digest}"
+    return tag
+
+
+def split_evaluation(cfg: Config, root: Path) -> tuple[Config, str]:
+    """(the config to train with, the results tag to evaluate under). A run directory that already
+    holds a run which trains what cfg trains keeps its own planner / evaluation settings, and cfg's
+    other ones become a tagged evaluation of it (so `experiment ... --planner.solver ddim` re-evaluates
+    finished runs instead of being refused); anywhere else cfg is used as it is, untagged."""
+    run = RunDir(root)
+    if not run.config.exists():
+        return cfg, ""
+    stored = load_config(run)
+    if not eval_only(stored, cfg):
+        return cfg, ""  # the config guard names the difference when the job runs
+    tag = settings_tag(stored, cfg)
+    return (replace(cfg, planner=stored.planner, eval=stored.eval), tag) if tag else (cfg, "")
+
+
 def run_jobs(cfg: Config, root: Path, reuse: Path | None = None, base: Path | None = None) -> list[Job]:
-    """The jobs of one run directory: prepare, train per seed, evaluate. `base`: the run whose
-    train jobs of the same seed come first (the one `reuse` copies context models from)."""
-    prepare = Job("prepare", cfg, root, reuse=reuse, deps=(Job("prepare", cfg, base).key,) if base else ())
+    """The jobs of one run directory: prepare, train per seed, evaluate (tagged when the directory's
+    run evaluates with other settings: `split_evaluation`). `base`: the run whose train jobs of the
+    same seed come first (the one `reuse` copies context models from)."""
+    train_cfg, tag = split_evaluation(cfg, root)
+    prepare = Job("prepare", train_cfg, root, reuse=reuse, deps=(Job("prepare", cfg, base).key,) if base else ())
     trains = [
-        Job("train", cfg, root, seed=s, reuse=reuse, deps=(prepare.key,) + ((Job("train", cfg, base, seed=s).key,) if base else ())) for s in cfg.seeds
+        Job("train", train_cfg, root, seed=s, reuse=reuse, deps=(prepare.key,) + ((Job("train", cfg, base, seed=s).key,) if base else ()))
+        for s in cfg.seeds
     ]
-    evaluate = Job("evaluate", cfg, root, deps=tuple(t.key for t in trains))
+    evaluate = Job("evaluate", cfg, root, tag=tag, deps=tuple(t.key for t in trains))
     return [prepare, *trains, evaluate]
 
 

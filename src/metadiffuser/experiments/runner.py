@@ -19,20 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from metadiffuser.checkpoint import atomic_write_text
-from metadiffuser.config import RUNTIME_KEYS, Config, with_overrides
+from metadiffuser.config import Config, with_overrides
 from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdown_table, read_results
 from metadiffuser.experiments.definitions import Arm, Experiment
-from metadiffuser.experiments.jobs import Job, LocalExecutor, run_jobs, tagged_evaluation
+from metadiffuser.experiments.jobs import Job, LocalExecutor, eval_only, run_jobs, tagged_evaluation
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
 from metadiffuser.provenance import provenance_line
 from metadiffuser.runs import RunDir
-
-EVAL_ONLY = ("planner", "eval", *RUNTIME_KEYS)  # what an eval-only arm may change
-
-
-def _eval_only(base: Config, cfg: Config) -> bool:
-    a, b = base.to_json(), cfg.to_json()
-    return all(a[k] == b[k] for k in a if k not in EVAL_ONLY)
 
 
 def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[int, ...] | None = None) -> tuple[list[Job], dict[str, Path]]:
@@ -45,23 +38,27 @@ def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[i
     if arm_seeds is not None and not set(arm_seeds) <= set(base.seeds):
         raise ValueError(f"--arm-seeds {list(arm_seeds)} must be among --seeds {list(base.seeds)}")
     base_root = out / "base"
-    jobs: dict[str, Job] = {j.key: j for j in run_jobs(base, base_root)}
+    base_jobs = run_jobs(base, base_root)
+    base_tag = base_jobs[-1].tag  # the experiment's own planner / eval settings on an existing base run
+    jobs: dict[str, Job] = {j.key: j for j in base_jobs}
     paths: dict[str, Path] = {}
     for arm in exp.arms:
         cfg = with_overrides(base, arm.overrides)
         if arm.oracle or cfg.to_json() == base.to_json():  # e.g. the sweep value the preset already has
-            paths[arm.column] = RunDir(base_root).results()[0]
-        elif _eval_only(base, cfg):
-            job = tagged_evaluation(cfg, base_root, arm.slug)
+            paths[arm.column] = RunDir(base_root).results(base_tag)[0]
+        elif eval_only(base, cfg):
+            tag = f"{arm.slug}-{base_tag}" if base_tag else arm.slug
+            job = tagged_evaluation(cfg, base_root, tag)
             jobs.setdefault(job.key, job)
-            paths[arm.column] = RunDir(base_root).results(arm.slug)[0]
+            paths[arm.column] = RunDir(base_root).results(tag)[0]
         else:
             root = out / arm.run_name
             if arm_seeds is not None:
                 cfg = replace(cfg, seeds=arm_seeds)
-            for job in run_jobs(cfg, root, reuse=base_root, base=base_root):
+            arm_jobs = run_jobs(cfg, root, reuse=base_root, base=base_root)
+            for job in arm_jobs:
                 jobs.setdefault(job.key, job)
-            paths[arm.column] = RunDir(root).results()[0]
+            paths[arm.column] = RunDir(root).results(arm_jobs[-1].tag)[0]
     return list(jobs.values()), paths
 
 
