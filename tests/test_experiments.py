@@ -91,7 +91,8 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
         assert {(r["planner"]["solver"], r["planner"]["sample_steps"]) for r in recs} == {("ddim", 3)}
         assert json.loads((out / arm / "config.json").read_text())["planner"]["solver"] == "ddpm"
         assert {r["planner"]["solver"] for r in json.loads((out / arm / "results.json").read_text())} == {"ddpm"}
-    assert "| UDiffuser |" in (out / "generative.md").read_text()
+    md = (out / "generative.md").read_text()
+    assert "| UDiffuser |" in md and "settings other than the preset's: sample_steps 3, solver ddim, warm_starts expert." in md
     # Ours+GT: the goal itself is the context, in training and at test time
     assert main(["experiment", "representation", "--out", str(out), *FAST]) == 0
     assert "| Ours+GT |" in (out / "representation.md").read_text()

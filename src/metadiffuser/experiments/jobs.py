@@ -72,18 +72,23 @@ def eval_only(base: Config, cfg: Config) -> bool:
     return all(a[k] == b[k] for k in a if k not in EVAL_ONLY)
 
 
-def settings_tag(stored: Config, cfg: Config) -> str:
-    """A results tag named for the planner / evaluation settings in which cfg differs from stored
-    ("" where none does), e.g. "solver-ddim.sample_steps-10"; long ones end in a hash instead."""
+def settings_diff(stored: Config, cfg: Config) -> list[tuple[str, str]]:
+    """(field, cfg's value as text) for each planner / evaluation field in which cfg differs from stored."""
     a, b = stored.to_json(), cfg.to_json()
-    parts = []
+    out = []
     for sec in EVAL_SECTIONS:
         for k in sorted(b[sec]):
             if a[sec].get(k) != b[sec][k]:
                 v = b[sec][k]
-                text = "+".join(map(str, v)) if isinstance(v, list | tuple) else str(v)
-                parts.append(f"{k}-{text}")
-    tag = "".join(c if c.isalnum() or c in "._+-" else "_" for c in ".".join(parts))
+                out.append((k, "+".join(map(str, v)) if isinstance(v, list | tuple) else str(v)))
+    return out
+
+
+def settings_tag(stored: Config, cfg: Config) -> str:
+    """A results tag named for the planner / evaluation settings in which cfg differs from stored
+    ("" where none does), e.g. "sample_steps-10.solver-ddim"; long ones end in a hash instead."""
+    b = cfg.to_json()
+    tag = "".join(c if c.isalnum() or c in "._+-" else "_" for c in ".".join(f"{k}-{v}" for k, v in settings_diff(stored, cfg)))
     if len(tag) > 60:
         digest = hashlib.sha256(json.dumps({s: b[s] for s in EVAL_SECTIONS}, sort_keys=True).encode()).hexdigest()[:8]
         tag = f"{tag[:50]}.{digest}"

@@ -22,7 +22,7 @@ from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import Config, with_overrides
 from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdown_table, read_results
 from metadiffuser.experiments.definitions import Arm, Experiment
-from metadiffuser.experiments.jobs import Job, LocalExecutor, eval_only, run_jobs, tagged_evaluation
+from metadiffuser.experiments.jobs import Job, LocalExecutor, eval_only, run_jobs, settings_diff, tagged_evaluation
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
 from metadiffuser.provenance import provenance_line
 from metadiffuser.runs import RunDir
@@ -117,12 +117,20 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict], arm
         f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n"
         f"Preset `{base.preset}`, seeds {list(base.seeds)}{_arm_seeds_text(base, arm_seeds)}; mean over seeds of the per-seed mean return on the test "
         f"tasks, seed_std = std of the seed means. fraction_of_oracle: ours against our Oracle; paper_fraction: the "
-        f"paper's number against its Oracle. Base config: `base/config.json`. {provenance_line(base)}\n"
+        f"paper's number against its Oracle. Base config: `base/config.json`.{_settings_text(base)} {provenance_line(base)}\n"
     )
     atomic_write_text(out / f"{exp.name}.md", text)
     atomic_write_text(out / f"{exp.name}.csv", csv_table(rows, columns))
     _plot(exp, base, rows, out / f"{exp.name}.png")
     return out / f"{exp.name}.md"
+
+
+def _settings_text(base: Config) -> str:
+    """The planner / evaluation settings in which the table departs from its preset (e.g. a faster solver)."""
+    from metadiffuser.presets import make_config
+
+    diff = settings_diff(make_config(base.env, base.preset), base)
+    return " Planner / evaluation settings other than the preset's: " + ", ".join(f"{k} {v}" for k, v in diff) + "." if diff else ""
 
 
 def _arm_seeds_text(base: Config, arm_seeds: tuple[int, ...] | None) -> str:
