@@ -141,7 +141,8 @@ DEFAULTS: dict[str, dict] = {
     # Hopper-Param: CORRO's own recipe (alpha 0.2, one update per 2 env steps, 10k random steps first),
     # on the family's 40 tasks: best 164.5 at 580k, against 99.7 for the old recipe (docs/results.md)
     "hopper-param": {"steps": 600_000, "backend": "sbx", "task_pool": "family", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
-    "walker-param": {"steps": 1_000_000, "backend": "sbx"},
+    # Walker-Param: CORRO's recipe and budget (1.2M steps): 286.9 +- 9.9 at 540k, against 272.8 +- 50.9 before
+    "walker-param": {"steps": 1_200_000, "backend": "sbx", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
     "ant-dir-pearl": {"steps": 1_000_000},
     "hopper-param-pearl": {"steps": 300_000},
     "walker-param-pearl": {"steps": 300_000},
