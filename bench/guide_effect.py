@@ -15,10 +15,9 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-import numpy as np
 import torch
+from probe_states import warm_start_states
 
-from metadiffuser.data.storage import load_datasets
 from metadiffuser.loading import load_agent
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device
@@ -35,15 +34,7 @@ def main() -> None:
     cfg = load_config(run)
     family = family_of(cfg)
     agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
-    warm = load_datasets(run.data, family, family.test_tasks(), "expert")
-    z_task = agent.contexts(warm, torch.Generator().manual_seed(0))
-    rng = np.random.default_rng(0)
-    obs, zs = [], []
-    for j, ds in enumerate(warm):
-        states = np.concatenate([e.observations[:-1] for e in ds.episodes])
-        obs.append(states[rng.integers(0, len(states), args.states)])
-        zs.append(z_task[j : j + 1].expand(args.states, -1))
-    obs_all, z_all = np.concatenate(obs).astype(np.float32), torch.cat(zs)
+    obs_all, z_all = warm_start_states(run, family, agent, args.states)
     base = dataclasses.replace(cfg.planner, n_candidates=1)
 
     def plan(**changes):

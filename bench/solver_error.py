@@ -16,10 +16,9 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-import numpy as np
 import torch
+from probe_states import warm_start_states
 
-from metadiffuser.data.storage import load_datasets
 from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample
 from metadiffuser.loading import load_agent
 from metadiffuser.runs import RunDir, family_of, load_config
@@ -39,15 +38,7 @@ def main() -> None:
     torch.set_num_threads(1)
     agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
     planner = agent.planner.with_config(dataclasses.replace(cfg.planner, n_candidates=1, guide_scale=0.0))
-    warm = load_datasets(run.data, family, family.test_tasks(), "expert")
-    z_task = agent.contexts(warm, torch.Generator().manual_seed(0))
-    rng = np.random.default_rng(0)
-    obs, zs = [], []
-    for j, ds in enumerate(warm):
-        states = np.concatenate([e.observations[:-1] for e in ds.episodes])
-        obs.append(states[rng.integers(0, len(states), args.states)])
-        zs.append(z_task[j : j + 1].expand(args.states, -1))
-    obs_all, z = np.concatenate(obs).astype(np.float32), torch.cat(zs)
+    obs_all, z = warm_start_states(run, family, agent, args.states)
     H, D = planner.model.horizon, family.obs_dim + family.act_dim
     cond = torch.zeros(len(obs_all), H, D)
     cond[:, 0, : family.obs_dim] = torch.from_numpy(planner.norms.obs.normalize(obs_all))
