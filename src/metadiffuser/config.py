@@ -120,6 +120,12 @@ class PlannerConfig:
 PLANNER_ADDED_FIELDS: dict[str, object] = {"lower_order_final": False}
 
 
+def planner_identity(planner: dict) -> dict:
+    """A planner section (as JSON) without the added fields at their PLANNER_ADDED_FIELDS value: what
+    evaluation keys hash and stored results are matched on, so older ones stay valid."""
+    return {k: v for k, v in planner.items() if not (k in PLANNER_ADDED_FIELDS and v == PLANNER_ADDED_FIELDS[k])}
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     warm_starts: tuple[str, ...] = ("expert", "medium", "random")

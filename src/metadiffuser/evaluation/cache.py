@@ -17,7 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from metadiffuser.checkpoint import atomic_write_text
-from metadiffuser.config import PLANNER_ADDED_FIELDS, Config
+from metadiffuser.config import Config, planner_identity
 from metadiffuser.methods.registry import agent_of
 from metadiffuser.runs import RunDir
 
@@ -48,7 +48,7 @@ def evaluation_keys(cfg: Config, run: RunDir, seed: int) -> dict[str, str]:
         "format": FORMAT,
         "seed": seed,
         "eval": {k: v for k, v in asdict(cfg.eval).items() if k != "warm_starts"},
-        "planner": {k: v for k, v in asdict(cfg.planner).items() if not (k in PLANNER_ADDED_FIELDS and v == PLANNER_ADDED_FIELDS[k])},
+        "planner": planner_identity(asdict(cfg.planner)),
         "config_hash": cfg.section_hash(*agent_of(cfg).sections),
         "data": file_digest(index) if index.exists() else None,
         "models": {p.name: file_digest(p) for p in model_files(cfg, run, seed)},

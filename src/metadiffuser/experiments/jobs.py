@@ -26,7 +26,7 @@ import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from metadiffuser.config import PLANNER_ADDED_FIELDS, RUNTIME_KEYS, Config
+from metadiffuser.config import RUNTIME_KEYS, Config, planner_identity
 from metadiffuser.evaluation.report import read_results
 from metadiffuser.runs import RunDir, load_config
 
@@ -56,9 +56,8 @@ def have_results(path: Path, cfg: Config) -> bool:
         return False
     recs = read_results(path)
     want = {(s, q) for s in cfg.seeds for q in cfg.eval.warm_starts}
-    planner = json.loads(json.dumps(cfg.to_json()["planner"]))  # as results.json stores it (tuples as lists)
-    # results written before a planner field existed ran with its PLANNER_ADDED_FIELDS value
-    got = {(r["seed"], r["warm_start"]) for r in recs if r.get("planner") is not None and {**PLANNER_ADDED_FIELDS, **r["planner"]} == planner}
+    planner = planner_identity(json.loads(json.dumps(cfg.to_json()["planner"])))  # as results.json stores it (tuples as lists)
+    got = {(r["seed"], r["warm_start"]) for r in recs if r.get("planner") is not None and planner_identity(r["planner"]) == planner}
     return want <= got
 
 
