@@ -51,7 +51,8 @@ def test_a_finished_run_with_other_evaluation_settings_becomes_a_tagged_evaluati
     assert tag == "sample_steps-10.solver-ddim.warm_starts-expert"
     assert train_cfg.planner == stored.planner and train_cfg.eval == stored.eval and train_cfg.seeds == (0, 1)
     jobs = run_jobs(ddim, root)
-    assert [j.kind for j in jobs] == ["prepare", "train", "train", "evaluate"] and jobs[-1].tag == tag and jobs[-1].cfg == ddim
+    assert [j.kind for j in jobs] == ["prepare", "train", "train", "train", "train", "evaluate"] and jobs[-1].tag == tag and jobs[-1].cfg == ddim
+    assert [(j.seed, j.stage) for j in jobs[1:-1]] == [(0, "pretrain"), (0, "train"), (1, "pretrain"), (1, "train")]  # one job per stage
     assert all(j.cfg == train_cfg for j in jobs[:-1])
     assert split_evaluation(with_overrides(stored, {"seeds": (3,)}), root)[1] == ""  # same settings: untagged
     other = with_overrides(ddim, {"diffusion.steps": 7})  # trains something else: no tag, the config guard will refuse it
@@ -216,6 +217,7 @@ def test_arm_seeds_give_the_trained_arms_fewer_seeds_than_the_base():
     check_graph(jobs)
     trains = {(j.run.name, j.seed) for j in jobs if j.kind == "train"}
     assert trains == {("base", 0), ("base", 1), ("base", 2), ("udiffuser", 0)}
+    assert [j.stage for j in jobs if j.kind == "train" and j.run.name == "udiffuser"] == ["pretrain", "train"]
     evals = {j.run.name + (f":{j.tag}" if j.tag else ""): j.cfg.seeds for j in jobs if j.kind == "evaluate"}
     assert evals["udiffuser"] == (0,) and evals["base"] == (0, 1, 2) and all(s == (0, 1, 2) for k, s in evals.items() if k.startswith("base:"))
     with pytest.raises(ValueError, match="must be among --seeds"):

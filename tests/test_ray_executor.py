@@ -42,8 +42,12 @@ def test_the_plan_orders_base_before_the_arms_that_reuse_it(tmp_path):
     check_graph(jobs)
     keys = [j.key for j in jobs]
     assert keys[0] == f"prepare {tmp_path / 'base'}"
-    ud_train = next(j for j in jobs if j.kind == "train" and j.run.name == "udiffuser" and j.seed == 1)
-    assert f"train {tmp_path / 'base'} seed 1" in ud_train.deps and f"prepare {tmp_path / 'udiffuser'}" in ud_train.deps
+    ud_first = next(j for j in jobs if j.kind == "train" and j.run.name == "udiffuser" and j.seed == 1)
+    assert ud_first.stage == "pretrain" and f"prepare {tmp_path / 'udiffuser'}" in ud_first.deps
+    # the arm copies the base's context model of seed 1, so it waits for the base's pretrain only, not its diffusion
+    assert f"train {tmp_path / 'base'} seed 1 pretrain" in ud_first.deps and f"train {tmp_path / 'base'} seed 1 train" not in ud_first.deps
+    ud_second = next(j for j in jobs if j.kind == "train" and j.run.name == "udiffuser" and j.seed == 1 and j.stage == "train")
+    assert ud_second.deps == (ud_first.key,)
     assert paths["MetaDiffuser"] == tmp_path / "base" / "results.json"
     with pytest.raises(ValueError, match="come later or not at all"):
         check_graph(list(reversed(run_jobs(_base(), tmp_path / "x"))))

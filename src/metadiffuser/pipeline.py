@@ -81,6 +81,15 @@ def train_seed(cfg: Config, run: RunDir, seed: int, force: bool = False, log=pri
         stage(cfg, run, seed, force=force, log=log, progress=progress)
 
 
+def train_stage(cfg: Config, run: RunDir, seed: int, name: str, force: bool = False, log=print, progress: bool = True) -> None:
+    """One named training stage of the config's agent for one seed (an experiment's job)."""
+    agent = agent_of(cfg)
+    stage = agent.stage(name)
+    if stage is None:
+        raise ValueError(f"agent {agent.name!r} has no training stage {name!r}; its stages: {', '.join(n for n, _ in agent.stages)}")
+    stage(cfg, run, seed, force=force, log=log, progress=progress)
+
+
 # --------------------------------------------------------------------------- evaluate
 @locked("evaluate")
 def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:

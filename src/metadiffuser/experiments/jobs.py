@@ -1,9 +1,11 @@
 """An experiment as a graph of jobs, and the executors that run it.
 
     prepare   <run>           config guard, datasets (copied from the base run where they match, else collected)
-    train     <run> seed s    the agent's training stages for one seed (the base run's context model of
-                              seed s copied first where it matches); after prepare <run>, and for an arm
-                              that reuses the base run, after train <base> seed s
+    train     <run> seed s S  one training stage S of the agent for one seed (pretrain, train), after the
+                              seed's previous stage (the first after prepare <run>); an arm that reuses the
+                              base run copies the base's context model of seed s first, so its first stage
+                              comes after the base's pretrain of seed s, not after the base's whole training
+                              (the base's diffusion and an arm's run side by side on two workers)
     evaluate  <run> [tag]     meta-test of every seed (tag: an eval-only arm of the base run); after
                               every train <run> seed s
 
@@ -40,11 +42,12 @@ class Job:
     tag: str = ""
     reuse: Path | None = None  # the base run whose datasets / context models this run copies
     deps: tuple[str, ...] = ()  # keys of the jobs that must finish first
+    stage: str = ""  # train: the agent's stage this job runs ("": every stage, in order)
 
     @property
     def key(self) -> str:
         if self.kind == "train":
-            return f"train {self.run} seed {self.seed}"
+            return f"train {self.run} seed {self.seed}{' ' + self.stage if self.stage else ''}"
         if self.kind == "evaluate":
             return f"evaluate {self.run}{' tag ' + self.tag if self.tag else ''}"
         return f"{self.kind} {self.run}"
@@ -109,23 +112,49 @@ def split_evaluation(cfg: Config, root: Path) -> tuple[Config, str]:
     return (replace(cfg, planner=stored.planner, eval=stored.eval), tag) if tag else (cfg, "")
 
 
-def run_jobs(cfg: Config, root: Path, reuse: Path | None = None, base: Path | None = None) -> list[Job]:
-    """The jobs of one run directory: prepare, train per seed, evaluate (tagged when the directory's
-    run evaluates with other settings: `split_evaluation`). `base`: the run whose train jobs of the
-    same seed come first (the one `reuse` copies context models from)."""
+def stage_names(cfg: Config) -> tuple[str, ...]:
+    """The training stages of cfg's agent, in order (each a train job per seed)."""
+    from metadiffuser.methods.registry import agent_of
+
+    return tuple(name for name, _ in agent_of(cfg).stages)
+
+
+CONTEXT_STAGE = "pretrain"  # the base's stage that writes the context model an arm copies
+
+
+def train_job_keys(cfg: Config, root: Path, seed: int) -> tuple[str, ...]:
+    """The keys of one seed's train jobs of run `root`, in stage order."""
+    return tuple(Job("train", cfg, root, seed=seed, stage=name).key for name in stage_names(cfg))
+
+
+def context_job_key(cfg: Config, root: Path, seed: int) -> str:
+    """The train job after which run `root` holds seed's context model (its pretrain stage; its last
+    stage for an agent without one)."""
+    names = stage_names(cfg)
+    return Job("train", cfg, root, seed=seed, stage=CONTEXT_STAGE if CONTEXT_STAGE in names else names[-1]).key
+
+
+def run_jobs(cfg: Config, root: Path, reuse: Path | None = None, base: tuple[Config, Path] | None = None) -> list[Job]:
+    """The jobs of one run directory: prepare, one train job per seed and stage, evaluate (tagged
+    when the directory's run evaluates with other settings: `split_evaluation`). `base`: the run
+    (its config and directory) whose datasets and context models this one copies: its prepare comes
+    before this prepare, its pretrain of seed s before this run's first stage of seed s."""
     train_cfg, tag = split_evaluation(cfg, root)
-    prepare = Job("prepare", train_cfg, root, reuse=reuse, deps=(Job("prepare", cfg, base).key,) if base else ())
-    trains = [
-        Job("train", train_cfg, root, seed=s, reuse=reuse, deps=(prepare.key,) + ((Job("train", cfg, base, seed=s).key,) if base else ()))
-        for s in cfg.seeds
-    ]
+    prepare = Job("prepare", train_cfg, root, reuse=reuse, deps=(Job("prepare", base[0], base[1]).key,) if base else ())
+    trains: list[Job] = []
+    for s in cfg.seeds:
+        after = (prepare.key,) + ((context_job_key(base[0], base[1], s),) if base else ())
+        for name in stage_names(train_cfg):
+            job = Job("train", train_cfg, root, seed=s, reuse=reuse, deps=after, stage=name)
+            trains.append(job)
+            after = (job.key,)
     evaluate = Job("evaluate", cfg, root, tag=tag, deps=tuple(t.key for t in trains))
     return [prepare, *trains, evaluate]
 
 
 def tagged_evaluation(cfg: Config, base: Path, tag: str) -> Job:
     """An eval-only arm: the base run's models with other planner / evaluation settings."""
-    return Job("evaluate", cfg, base, tag=tag, deps=tuple(Job("train", cfg, base, seed=s).key for s in cfg.seeds))
+    return Job("evaluate", cfg, base, tag=tag, deps=tuple(k for s in cfg.seeds for k in train_job_keys(cfg, base, s)))
 
 
 def execute(job: Job, log=print, progress: bool = True) -> str:
@@ -145,7 +174,10 @@ def execute(job: Job, log=print, progress: bool = True) -> str:
         assert job.seed is not None
         if job.reuse is not None:
             reuse_from(job.reuse, run, replace(job.cfg, seeds=(job.seed,)), log)  # this seed's context model
-        pipeline.train_seed(job.cfg, run, job.seed, log=log, progress=progress)
+        if job.stage:
+            pipeline.train_stage(job.cfg, run, job.seed, job.stage, log=log, progress=progress)
+        else:
+            pipeline.train_seed(job.cfg, run, job.seed, log=log, progress=progress)
     elif job.kind == "evaluate":
         if not have_results(run.results(job.tag)[0], job.cfg):
             pipeline.evaluate(job.cfg, run, tag=job.tag, log=log, progress=progress)

@@ -55,7 +55,7 @@ def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[i
             root = out / arm.run_name
             if arm_seeds is not None:
                 cfg = replace(cfg, seeds=arm_seeds)
-            arm_jobs = run_jobs(cfg, root, reuse=base_root, base=base_root)
+            arm_jobs = run_jobs(cfg, root, reuse=base_root, base=(base, base_root))
             for job in arm_jobs:
                 jobs.setdefault(job.key, job)
             paths[arm.column] = RunDir(root).results(arm_jobs[-1].tag)[0]
