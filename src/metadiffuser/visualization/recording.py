@@ -22,7 +22,8 @@ class RecordedEpisode:
     env_states: list  # simulator snapshots before each step (for open-loop replays)
 
 
-def _unnormalize_plans(planner: Planner, plans: torch.Tensor) -> np.ndarray:
+def unnormalize_plans(planner: Planner, plans: torch.Tensor) -> np.ndarray:
+    """Normalised plans [..., H, obs_dim + act_dim] back in the env's units (numpy)."""
     x = plans.cpu().numpy()
     o = planner.obs_dim
     return np.concatenate([planner.norms.obs.unnormalize(x[..., :o]), planner.norms.act.unnormalize(x[..., o:])], axis=-1)
@@ -45,7 +46,7 @@ def record_episodes(
             rec[j]["snap"].append(family.snapshot_state(envs[j]))
         actions = policy(obs[active], active)
         assert policy.plans is not None  # set by the call above
-        plans = _unnormalize_plans(planner, policy.plans[torch.as_tensor(active)])
+        plans = unnormalize_plans(planner, policy.plans[torch.as_tensor(active)])
         still = []
         for a, p, j in zip(actions, plans, active):
             o, r, term, trunc, _ = envs[j].step(a)
@@ -59,9 +60,7 @@ def record_episodes(
         active = np.asarray(still, dtype=int)
     for env in envs:
         env.close()
-    return [
-        RecordedEpisode(t, np.stack(r["s"]), np.stack(r["a"]), np.stack(r["p"]), r["r"], r["snap"]) for t, r in zip(tasks, rec)
-    ]
+    return [RecordedEpisode(t, np.stack(r["s"]), np.stack(r["a"]), np.stack(r["p"]), r["r"], r["snap"]) for t, r in zip(tasks, rec)]
 
 
 def replay_open_loop(family: TaskFamily, task: Task, snapshot, actions: np.ndarray) -> np.ndarray:

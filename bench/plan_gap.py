@@ -1,0 +1,100 @@
+"""Planned against reached states, with and without the dynamics guide, at the same states.
+
+`metadiffuser visualize` draws the open-loop gap for 4 steps of one episode of task 0; that is a
+picture, not a measurement. This records one planned episode per test task with the first lambda
+of `--lams` (z from the expert warm-start data, as at meta-test time) and, every `--every` steps
+of those episodes, plans from the simulator's state once per lambda with the same noise, then
+replays each executed (best) plan's actions open-loop from that state. Paired at identical states,
+so that lambda's effect is not mixed with where its own episodes went (a guide that makes a walker
+fall would otherwise raise the gap through the states alone). Per lambda it reports:
+- the mean squared gap between the planned and the reached states (env units, and normalised units
+  so that no dimension dominates) over the H plan steps;
+- zeta, the dynamics model's own discrepancy of the plans (what the guide lowers);
+- the change of the normalised gap against the first lambda, paired per state (+- over tasks);
+- the mean |delta a_0| against the first lambda (normalised action units).
+Means over the probed states; +- is the standard error over the test tasks (their per-task means).
+With `--episodes` it also records one episode per task per lambda and reports their returns.
+
+Usage: python bench/plan_gap.py RUN_DIR [--seed 0] [--lams 0 2] [--every 10] [--max-steps N] [--episodes]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.diffusion.guidance import DynamicsGuide
+from metadiffuser.loading import load_agent
+from metadiffuser.runs import RunDir, family_of, load_config
+from metadiffuser.runtime import resolve_device, seed_everything
+from metadiffuser.visualization.figures import with_lambda
+from metadiffuser.visualization.recording import record_episodes, replay_open_loop, unnormalize_plans
+
+
+def per_task_mean_se(values: np.ndarray, task_of: np.ndarray) -> str:
+    """Mean over all probes, and the standard error over the tasks' own means."""
+    means = np.asarray([values[task_of == t].mean() for t in np.unique(task_of)])
+    se = means.std(ddof=1) / np.sqrt(len(means)) if len(means) > 1 else float("nan")
+    return f"{values.mean():.4g} +- {se:.2g}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--lams", type=float, nargs="+", default=[0.0, 2.0], help="the first one drives the recorded episodes and is the a_0 reference")
+    ap.add_argument("--every", type=int, default=10, help="probe the episodes' states every this many steps")
+    ap.add_argument("--max-steps", type=int, default=None, help="cut each episode after this many steps")
+    ap.add_argument("--episodes", action="store_true", help="also record one episode per task per lambda and report the returns")
+    args = ap.parse_args()
+    run = RunDir(args.run)
+    cfg = load_config(run)
+    family = family_of(cfg)
+    agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
+    tasks = family.test_tasks()
+    warm = load_datasets(run.data, family, tasks, "expert")
+    z = agent.contexts(warm, seed_everything(20_000 + args.seed))
+    o = family.obs_dim
+
+    ref = with_lambda(agent.planner, args.lams[0])
+    eps = record_episodes(family, tasks, ref, z, seed=321, generator=torch.Generator().manual_seed(args.seed), max_steps=args.max_steps)
+    probes = [(i, t) for i, ep in enumerate(eps) for t in range(0, len(ep.plans), args.every)]
+    task_of = np.asarray([i for i, _ in probes])
+    obs = np.stack([eps[i].states[t] for i, t in probes]).astype(np.float32)
+    zp = z[torch.as_tensor(task_of)]
+    print(f"run {args.run} seed {args.seed}: {len(tasks)} test tasks, {len(probes)} states (every {args.every} steps of one lambda={args.lams[0]:g} episode per task)")
+    print(f"planner {cfg.planner}")
+    if args.episodes:
+        print(f"returns of those episodes: {np.mean([ep.ret for ep in eps]):.4g}")
+    print("| lambda | open-loop gap (env units) | open-loop gap (normalised) | model zeta of the plans | normalised gap minus first's | mean abs delta a_0 vs first |")
+    print("|---|---|---|---|---|---|")
+    a0_ref, norm_ref = None, None
+    for lam in args.lams:
+        planner = with_lambda(agent.planner, lam)
+        _, best = planner.act_and_plan(obs, zp, torch.Generator().manual_seed(1))
+        with torch.no_grad():
+            zeta = DynamicsGuide(planner.context.dynamics, o).objective(best, zp.to(best.device)).cpu().numpy()
+        plans = unnormalize_plans(planner, best)
+        raw, norm = [], []
+        for (i, t), plan in zip(probes, plans):
+            real = replay_open_loop(family, eps[i].task, eps[i].env_states[t], plan[:, o:])
+            raw.append(float(np.mean((plan[:, :o] - real) ** 2)))
+            norm.append(float(np.mean((planner.norms.obs.normalize(plan[:, :o]) - planner.norms.obs.normalize(real)) ** 2)))
+        a0 = best[:, 0, o:].cpu().numpy()
+        a0_ref = a0 if a0_ref is None else a0_ref
+        norm_ref = np.asarray(norm) if norm_ref is None else norm_ref
+        d_a0 = np.abs(a0 - a0_ref).mean(axis=1)
+        row = [per_task_mean_se(np.asarray(v), task_of) for v in (raw, norm, zeta, np.asarray(norm) - norm_ref)]
+        print(f"| {lam:g} | {' | '.join(row)} | {d_a0.mean():.4g} |", flush=True)
+    if args.episodes:
+        for lam in args.lams[1:]:
+            e2 = record_episodes(family, tasks, with_lambda(agent.planner, lam), z, seed=321, generator=torch.Generator().manual_seed(args.seed), max_steps=args.max_steps)
+            print(f"returns with lambda={lam:g}: {np.mean([ep.ret for ep in e2]):.4g}")
+
+
+if __name__ == "__main__":
+    main()
