@@ -9,7 +9,9 @@ so that lambda's effect is not mixed with where its own episodes went (a guide t
 fall would otherwise raise the gap through the states alone). Per lambda it reports:
 - the mean squared gap between the planned and the reached states (env units, and normalised units
   so that no dimension dominates) over the H plan steps;
-- zeta, the dynamics model's own discrepancy of the plans (what the guide lowers);
+- zeta, the dynamics model's own discrepancy of the plans (what the guide lowers), and P's
+  discrepancy on the reached trajectories (the real states under the same actions): how well P
+  knows the real dynamics there, which bounds what lowering zeta can do for the real gap;
 - the change of the normalised gap against the first lambda, paired per state (+- over tasks);
 - the mean |delta a_0| against the first lambda (normalised action units).
 Means over the probed states; +- is the standard error over the test tasks (their per-task means).
@@ -26,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from metadiffuser.data.prepare import normalize_plans
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.diffusion.guidance import DynamicsGuide
 from metadiffuser.loading import load_agent
@@ -70,8 +73,9 @@ def main() -> None:
     print(f"planner {cfg.planner}")
     if args.episodes:
         print(f"returns of those episodes: {np.mean([ep.ret for ep in eps]):.4g}")
-    print("| lambda | open-loop gap (env units) | open-loop gap (normalised) | model zeta of the plans | normalised gap minus first's | mean abs delta a_0 vs first |")
-    print("|---|---|---|---|---|---|")
+    cols = ["open-loop gap (env units)", "open-loop gap (normalised)", "model zeta of the plans", "zeta of the reached trajectories"]
+    print(f"| lambda | {' | '.join(cols)} | normalised gap minus first's | mean abs delta a_0 vs first |")
+    print("|---|---|---|---|---|---|---|")
     a0_ref, norm_ref = None, None
     for lam in args.lams:
         planner = with_lambda(agent.planner, lam)
@@ -79,16 +83,20 @@ def main() -> None:
         with torch.no_grad():
             zeta = DynamicsGuide(planner.context.dynamics, o).objective(best, zp.to(best.device)).cpu().numpy()
         plans = unnormalize_plans(planner, best)
-        raw, norm = [], []
+        raw, norm, reached = [], [], []
         for (i, t), plan in zip(probes, plans):
             real = replay_open_loop(family, eps[i].task, eps[i].env_states[t], plan[:, o:])
+            reached.append(np.concatenate([real, plan[:, o:]], axis=-1))
             raw.append(float(np.mean((plan[:, :o] - real) ** 2)))
             norm.append(float(np.mean((planner.norms.obs.normalize(plan[:, :o]) - planner.norms.obs.normalize(real)) ** 2)))
+        xr = torch.from_numpy(normalize_plans(np.stack(reached).astype(np.float32), planner.norms, o)).to(best.device)
+        with torch.no_grad():
+            zeta_real = DynamicsGuide(planner.context.dynamics, o).objective(xr, zp.to(best.device)).cpu().numpy()
         a0 = best[:, 0, o:].cpu().numpy()
         a0_ref = a0 if a0_ref is None else a0_ref
         norm_ref = np.asarray(norm) if norm_ref is None else norm_ref
         d_a0 = np.abs(a0 - a0_ref).mean(axis=1)
-        row = [per_task_mean_se(np.asarray(v), task_of) for v in (raw, norm, zeta, np.asarray(norm) - norm_ref)]
+        row = [per_task_mean_se(np.asarray(v), task_of) for v in (raw, norm, zeta, zeta_real, np.asarray(norm) - norm_ref)]
         print(f"| {lam:g} | {' | '.join(row)} | {d_a0.mean():.4g} |", flush=True)
     if args.episodes:
         for lam in args.lams[1:]:
