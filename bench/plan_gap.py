@@ -45,6 +45,21 @@ def per_task_mean_se(values: np.ndarray, task_of: np.ndarray) -> str:
     return f"{values.mean():.4g} +- {se:.2g}"
 
 
+def data_zeta(planner, warm, z: torch.Tensor, horizon: int, every: int) -> str:
+    """P's discrepancy on H-step windows of each test task's expert warm-start data, with that
+    task's z: P's error where it was meant to be accurate, the yardstick for the columns below."""
+    values, task_of = [], []
+    for i, ds in enumerate(warm):
+        for ep in ds.episodes:
+            for t in range(0, len(ep.actions) - horizon + 1, every):
+                values.append(np.concatenate([ep.observations[t : t + horizon], ep.actions[t : t + horizon]], axis=-1))
+                task_of.append(i)
+    x = torch.from_numpy(normalize_plans(np.stack(values).astype(np.float32), planner.norms, planner.obs_dim))
+    with torch.no_grad():
+        zeta = DynamicsGuide(planner.context.dynamics, planner.obs_dim).objective(x, z[torch.as_tensor(task_of)].to(x.device)).cpu().numpy()
+    return per_task_mean_se(zeta, np.asarray(task_of))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("run", type=Path)
@@ -71,6 +86,8 @@ def main() -> None:
     zp = z[torch.as_tensor(task_of)]
     print(f"run {args.run} seed {args.seed}: {len(tasks)} test tasks, {len(probes)} states (every {args.every} steps of one lambda={args.lams[0]:g} episode per task)")
     print(f"planner {cfg.planner}")
+    H = agent.planner.model.horizon
+    print(f"P's discrepancy on {H}-step windows of the expert warm-start data: {data_zeta(agent.planner, warm, z, H, args.every)}")
     if args.episodes:
         print(f"returns of those episodes: {np.mean([ep.ret for ep in eps]):.4g}")
     cols = ["open-loop gap (env units)", "open-loop gap (normalised)", "model zeta of the plans", "zeta of the reached trajectories"]
