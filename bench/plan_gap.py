@@ -17,12 +17,13 @@ fall would otherwise raise the gap through the states alone). Per lambda it repo
 Means over the probed states; +- is the standard error over the test tasks (their per-task means).
 With `--episodes` it also records one episode per task per lambda and reports their returns.
 
-Usage: python bench/plan_gap.py RUN_DIR [--seed 0] [--lams 0 2] [--every 10] [--max-steps N] [--episodes]
+Usage: python bench/plan_gap.py RUN_DIR [--seed 0] [--lams 0 2] [--every 10] [--max-steps N] [--episodes] [--guide-scale S]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -68,11 +69,14 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=10, help="probe the episodes' states every this many steps")
     ap.add_argument("--max-steps", type=int, default=None, help="cut each episode after this many steps")
     ap.add_argument("--episodes", action="store_true", help="also record one episode per task per lambda and report the returns")
+    ap.add_argument("--guide-scale", type=float, default=None, help="the guide scale for every lambda (default: the run's)")
     args = ap.parse_args()
     run = RunDir(args.run)
     cfg = load_config(run)
     family = family_of(cfg)
     agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
+    if args.guide_scale is not None:
+        agent.planner = agent.planner.with_config(dataclasses.replace(agent.planner.cfg, guide_scale=args.guide_scale))
     tasks = family.test_tasks()
     warm = load_datasets(run.data, family, tasks, "expert")
     z = agent.contexts(warm, seed_everything(20_000 + args.seed))
@@ -85,7 +89,7 @@ def main() -> None:
     obs = np.stack([eps[i].states[t] for i, t in probes]).astype(np.float32)
     zp = z[torch.as_tensor(task_of)]
     print(f"run {args.run} seed {args.seed}: {len(tasks)} test tasks, {len(probes)} states (every {args.every} steps of one lambda={args.lams[0]:g} episode per task)")
-    print(f"planner {cfg.planner}")
+    print(f"planner {agent.planner.cfg}")
     H = agent.planner.model.horizon
     print(f"P's discrepancy on {H}-step windows of the expert warm-start data: {data_zeta(agent.planner, warm, z, H, args.every)}")
     if args.episodes:
