@@ -15,9 +15,7 @@ fall would otherwise raise the gap through the states alone). Per lambda it repo
 - the change of the normalised gap against the first lambda, paired per state (+- over tasks);
 - the mean |delta a_0| against the first lambda (normalised action units).
 Means over the probed states; +- is the standard error over the test tasks (their per-task means).
-With `--episodes` it also records one episode per task per lambda and reports their returns.
-
-Usage: python bench/plan_gap.py RUN_DIR [--seed 0] [--lams 0 2] [--every 10] [--max-steps N] [--episodes] [--guide-scale S]
+Usage: python bench/plan_gap.py RUN_DIR [--seed 0] [--lams 0 2] [--every 10] [--max-steps N] [--guide-scale S]
 """
 
 from __future__ import annotations
@@ -31,11 +29,10 @@ import torch
 
 from metadiffuser.data.prepare import normalize_plans
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.diffusion.guidance import DynamicsGuide
 from metadiffuser.loading import load_agent
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device, seed_everything
-from metadiffuser.visualization.figures import with_lambda
+from metadiffuser.visualization.figures import plan_discrepancy, with_lambda
 from metadiffuser.visualization.recording import record_episodes, replay_open_loop, unnormalize_plans
 
 
@@ -46,9 +43,10 @@ def per_task_mean_se(values: np.ndarray, task_of: np.ndarray) -> str:
     return f"{values.mean():.4g} +- {se:.2g}"
 
 
-def data_zeta(planner, warm, z: torch.Tensor, horizon: int, every: int) -> str:
+def data_zeta(planner, warm, z: torch.Tensor, every: int) -> str:
     """P's discrepancy on H-step windows of each test task's expert warm-start data, with that
     task's z: P's error where it was meant to be accurate, the yardstick for the columns below."""
+    horizon = planner.model.horizon
     values, task_of = [], []
     for i, ds in enumerate(warm):
         for ep in ds.episodes:
@@ -56,9 +54,7 @@ def data_zeta(planner, warm, z: torch.Tensor, horizon: int, every: int) -> str:
                 values.append(np.concatenate([ep.observations[t : t + horizon], ep.actions[t : t + horizon]], axis=-1))
                 task_of.append(i)
     x = torch.from_numpy(normalize_plans(np.stack(values).astype(np.float32), planner.norms, planner.obs_dim))
-    with torch.no_grad():
-        zeta = DynamicsGuide(planner.context.dynamics, planner.obs_dim).objective(x, z[torch.as_tensor(task_of)].to(x.device)).cpu().numpy()
-    return per_task_mean_se(zeta, np.asarray(task_of))
+    return per_task_mean_se(plan_discrepancy(planner, x, z[torch.as_tensor(task_of)]), np.asarray(task_of))
 
 
 def main() -> None:
@@ -68,7 +64,6 @@ def main() -> None:
     ap.add_argument("--lams", type=float, nargs="+", default=[0.0, 2.0], help="the first one drives the recorded episodes and is the a_0 reference")
     ap.add_argument("--every", type=int, default=10, help="probe the episodes' states every this many steps")
     ap.add_argument("--max-steps", type=int, default=None, help="cut each episode after this many steps")
-    ap.add_argument("--episodes", action="store_true", help="also record one episode per task per lambda and report the returns")
     ap.add_argument("--guide-scale", type=float, default=None, help="the guide scale for every lambda (default: the run's)")
     args = ap.parse_args()
     run = RunDir(args.run)
@@ -91,9 +86,7 @@ def main() -> None:
     print(f"run {args.run} seed {args.seed}: {len(tasks)} test tasks, {len(probes)} states (every {args.every} steps of one lambda={args.lams[0]:g} episode per task)")
     print(f"planner {agent.planner.cfg}")
     H = agent.planner.model.horizon
-    print(f"P's discrepancy on {H}-step windows of the expert warm-start data: {data_zeta(agent.planner, warm, z, H, args.every)}")
-    if args.episodes:
-        print(f"returns of those episodes: {np.mean([ep.ret for ep in eps]):.4g}")
+    print(f"P's discrepancy on {H}-step windows of the expert warm-start data: {data_zeta(agent.planner, warm, z, args.every)}")
     cols = ["open-loop gap (env units)", "open-loop gap (normalised)", "model zeta of the plans", "zeta of the reached trajectories"]
     print(f"| lambda | {' | '.join(cols)} | normalised gap minus first's | mean abs delta a_0 vs first |")
     print("|---|---|---|---|---|---|---|")
@@ -101,28 +94,18 @@ def main() -> None:
     for lam in args.lams:
         planner = with_lambda(agent.planner, lam)
         _, best = planner.act_and_plan(obs, zp, torch.Generator().manual_seed(1))
-        with torch.no_grad():
-            zeta = DynamicsGuide(planner.context.dynamics, o).objective(best, zp.to(best.device)).cpu().numpy()
         plans = unnormalize_plans(planner, best)
-        raw, norm, reached = [], [], []
-        for (i, t), plan in zip(probes, plans):
-            real = replay_open_loop(family, eps[i].task, eps[i].env_states[t], plan[:, o:])
-            reached.append(np.concatenate([real, plan[:, o:]], axis=-1))
-            raw.append(float(np.mean((plan[:, :o] - real) ** 2)))
-            norm.append(float(np.mean((planner.norms.obs.normalize(plan[:, :o]) - planner.norms.obs.normalize(real)) ** 2)))
-        xr = torch.from_numpy(normalize_plans(np.stack(reached).astype(np.float32), planner.norms, o)).to(best.device)
-        with torch.no_grad():
-            zeta_real = DynamicsGuide(planner.context.dynamics, o).objective(xr, zp.to(best.device)).cpu().numpy()
+        reached = np.stack([np.concatenate([replay_open_loop(family, eps[i].task, eps[i].env_states[t], p[:, o:]), p[:, o:]], axis=-1) for (i, t), p in zip(probes, plans)])
+        xr = torch.from_numpy(normalize_plans(reached.astype(np.float32), planner.norms, o)).to(best.device)
+        raw = ((plans[..., :o] - reached[..., :o]) ** 2).mean(axis=(1, 2))
+        norm = ((best[..., :o] - xr[..., :o]) ** 2).mean(dim=(1, 2)).cpu().numpy()
+        zeta, zeta_real = plan_discrepancy(planner, best, zp), plan_discrepancy(planner, xr, zp)
         a0 = best[:, 0, o:].cpu().numpy()
         a0_ref = a0 if a0_ref is None else a0_ref
-        norm_ref = np.asarray(norm) if norm_ref is None else norm_ref
+        norm_ref = norm if norm_ref is None else norm_ref
         d_a0 = np.abs(a0 - a0_ref).mean(axis=1)
-        row = [per_task_mean_se(np.asarray(v), task_of) for v in (raw, norm, zeta, zeta_real, np.asarray(norm) - norm_ref)]
+        row = [per_task_mean_se(v, task_of) for v in (raw, norm, zeta, zeta_real, norm - norm_ref)]
         print(f"| {lam:g} | {' | '.join(row)} | {d_a0.mean():.4g} |", flush=True)
-    if args.episodes:
-        for lam in args.lams[1:]:
-            e2 = record_episodes(family, tasks, with_lambda(agent.planner, lam), z, seed=321, generator=torch.Generator().manual_seed(args.seed), max_steps=args.max_steps)
-            print(f"returns with lambda={lam:g}: {np.mean([ep.ret for ep in e2]):.4g}")
 
 
 if __name__ == "__main__":

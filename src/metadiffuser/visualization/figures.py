@@ -98,12 +98,17 @@ def plan_vs_real(family, episodes: dict[str, RecordedEpisode], steps: list[int],
     return fig, gaps
 
 
+def plan_discrepancy(planner: Planner, xn: torch.Tensor, z: torch.Tensor) -> np.ndarray:
+    """zeta (the dynamics model's discrepancy) of each normalised trajectory xn [B, H, D] under
+    its context z [B, z_dim]: numpy [B]."""
+    with torch.no_grad():
+        return DynamicsGuide(planner.context.dynamics, planner.obs_dim).objective(xn, z.to(xn.device)).cpu().numpy()
+
+
 def model_discrepancy(planner: Planner, episode: RecordedEpisode, z: torch.Tensor) -> float:
     """Mean zeta (the dynamics model's discrepancy, normalised units) of an episode's plans."""
     xn = torch.from_numpy(normalize_plans(np.asarray(episode.plans, dtype=np.float32), planner.norms, planner.obs_dim))
-    guide = DynamicsGuide(planner.context.dynamics, planner.obs_dim)
-    with torch.no_grad():
-        return float(guide.objective(xn, z.expand(len(xn), -1)).mean())
+    return float(plan_discrepancy(planner, xn, z.expand(len(xn), -1)).mean())
 
 
 def context_pca(family, planner: Planner, warm: dict[str, list], n_windows: int, n_sets: int, generator: torch.Generator):
