@@ -65,6 +65,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=10, help="probe the episodes' states every this many steps")
     ap.add_argument("--max-steps", type=int, default=None, help="cut each episode after this many steps")
     ap.add_argument("--guide-scale", type=float, default=None, help="the guide scale for every lambda (default: the run's)")
+    ap.add_argument("--first-step", action="store_true", help="also print, per state dimension, how far the plan's s_1 lies from the reached s_1 against the real step s_0 -> s_1")
     args = ap.parse_args()
     run = RunDir(args.run)
     cfg = load_config(run)
@@ -106,6 +107,19 @@ def main() -> None:
         d_a0 = np.abs(a0 - a0_ref).mean(axis=1)
         row = [per_task_mean_se(v, task_of) for v in (raw, norm, zeta, zeta_real, norm - norm_ref)]
         print(f"| {lam:g} | {' | '.join(row)} | {d_a0.mean():.4g} |", flush=True)
+        if args.first_step:
+            first_step_table(best[..., :o].cpu().numpy(), xr[..., :o].cpu().numpy())
+
+
+def first_step_table(plan: np.ndarray, reached: np.ndarray) -> None:
+    """Per state dimension (normalised units): mean |plan s_1 - reached s_1| beside the real step
+    mean |reached s_1 - s_0|. A plan whose s_1 error is many real steps in some dimension jumps away
+    from the pinned s_0 there instead of continuing from it."""
+    err = np.abs(plan[:, 1] - reached[:, 1]).mean(axis=0)
+    step = np.abs(reached[:, 1] - reached[:, 0]).mean(axis=0)
+    print("  dim | plan s_1 error | real step | ratio")
+    for d in np.argsort(-err / np.maximum(step, 1e-8))[:6]:
+        print(f"  {d} | {err[d]:.4f} | {step[d]:.4f} | {err[d] / max(step[d], 1e-8):.1f}")
 
 
 if __name__ == "__main__":
