@@ -1,0 +1,79 @@
+"""How much does one transition tell the training tasks apart? (CORRO's negatives, with the true simulator)
+
+CORRO's InfoNCE scores an anchor transition (s, a, r, s') against a positive (another transition of
+the same task) and negatives (the anchor's own (s, a) with the (r, s') another task would give). Its
+encoder can only win where the negatives differ from the anchor by more than it can see past the
+positive's different (s, a). This measures both distances in the run's normalised units, with the
+ground-truth relabelling (CORRO's `gt` option: the simulator stepped from the anchor's exact state
+under every training task), so no learned model's error enters:
+- spread: per anchor, the mean distance between its true (r, s') and the (r, s') of the other tasks;
+- positive: the mean distance between the anchor and a random transition of the same task;
+- check: how closely the anchor's own task, stepped from its state, reproduces the recorded (r, s').
+Their ratio is the task signal a per-transition encoder has against what it must ignore.
+Needs a family whose observation is its full simulator state (qpos, qvel), e.g. hopper-param, walker-param.
+Usage: python bench/task_signal.py RUN_DIR [--anchors 100] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from metadiffuser.data.prepare import normalize_transitions
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.data.windows import transitions
+from metadiffuser.loading import open_run
+
+
+def true_next(family, task, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """[N, 1 + obs_dim]: (r, s') of each (s, a) under `task`, stepped from the exact state s."""
+    env = family.make_env(task)
+    env.reset(seed=0)
+    nq = env.unwrapped.model.nq
+    if states.shape[1] != nq + env.unwrapped.model.nv:
+        raise ValueError(f"{family.name}'s observation ({states.shape[1]}-D) is not its full simulator state (nq + nv = {nq + env.unwrapped.model.nv})")
+    out = []
+    for s, a in zip(states, actions):
+        family.restore_state(env, (s[:nq], s[nq:]))
+        s2, r, *_ = env.step(a)
+        out.append(np.concatenate([[r], s2]))
+    env.close()
+    return np.asarray(out, np.float32)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--anchors", type=int, default=100, help="anchor transitions per training task")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    run, cfg, family, _, norms = open_run(args.run, args.seed)
+    tasks = family.train_tasks()
+    rng = np.random.default_rng(args.seed)
+    o, a = family.obs_dim, family.act_dim
+    spread, positive, reproduce = [], [], []
+    for ti, ds in enumerate(load_datasets(run.data, family, tasks, "expert")):
+        tr = np.concatenate([transitions(ep) for ep in ds.episodes])
+        idx = rng.choice(len(tr), size=(args.anchors, 2))
+        anchor, pos = tr[idx[:, 0]], tr[idx[:, 1]]
+        s, act = anchor[:, :o], anchor[:, o : o + a]
+        relabelled = np.stack([true_next(family, t, s, act) for t in tasks])  # [tasks, N, 1 + o]
+        rows = np.concatenate([np.broadcast_to(anchor[None, :, : o + a], (len(tasks), args.anchors, o + a)), relabelled], -1)
+        rows_n = normalize_transitions(rows, norms, o, a)
+        own = rows_n[ti]
+        others = np.delete(rows_n, ti, axis=0)
+        spread.append(np.linalg.norm(others - own[None], axis=-1).mean())
+        reproduce.append(np.linalg.norm(own - normalize_transitions(anchor, norms, o, a), axis=-1).mean())
+        positive.append(np.linalg.norm(normalize_transitions(anchor, norms, o, a) - normalize_transitions(pos, norms, o, a), axis=-1).mean())
+    sp, po, rp = np.asarray(spread), np.asarray(positive), np.asarray(reproduce)
+    print(f"run {args.run}: {len(tasks)} training tasks x {args.anchors} anchors (expert data), normalised units")
+    print(f"other tasks' (r, s') from the anchor's (s, a), mean distance to its own: {sp.mean():.4g} (tasks {sp.min():.3g} .. {sp.max():.3g})")
+    print(f"anchor to a positive (another transition of its task), mean distance: {po.mean():.4g}")
+    print(f"ratio: {sp.mean() / po.mean():.4g}")
+    print(f"check: the anchor's own task stepped from its state reproduces its recorded (r, s') to {rp.mean():.3g}")
+
+
+if __name__ == "__main__":
+    main()
