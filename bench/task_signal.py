@@ -49,7 +49,7 @@ def main() -> None:
     ap.add_argument("--anchors", type=int, default=100, help="anchor transitions per training task")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    run, cfg, family, _, norms = open_run(args.run, args.seed)
+    run, _, family, _, norms = open_run(args.run, args.seed)
     tasks = family.train_tasks()
     rng = np.random.default_rng(args.seed)
     o, a = family.obs_dim, family.act_dim
@@ -62,11 +62,11 @@ def main() -> None:
         relabelled = np.stack([true_next(family, t, s, act) for t in tasks])  # [tasks, N, 1 + o]
         rows = np.concatenate([np.broadcast_to(anchor[None, :, : o + a], (len(tasks), args.anchors, o + a)), relabelled], -1)
         rows_n = normalize_transitions(rows, norms, o, a)
-        own = rows_n[ti]
+        own, anchor_n = rows_n[ti], normalize_transitions(anchor, norms, o, a)
         others = np.delete(rows_n, ti, axis=0)
         spread.append(np.linalg.norm(others - own[None], axis=-1).mean())
-        reproduce.append(np.linalg.norm(own - normalize_transitions(anchor, norms, o, a), axis=-1).mean())
-        positive.append(np.linalg.norm(normalize_transitions(anchor, norms, o, a) - normalize_transitions(pos, norms, o, a), axis=-1).mean())
+        reproduce.append(np.linalg.norm(own - anchor_n, axis=-1).mean())
+        positive.append(np.linalg.norm(anchor_n - normalize_transitions(pos, norms, o, a), axis=-1).mean())
     sp, po, rp = np.asarray(spread), np.asarray(positive), np.asarray(reproduce)
     print(f"run {args.run}: {len(tasks)} training tasks x {args.anchors} anchors (expert data), normalised units")
     print(f"other tasks' (r, s') from the anchor's (s, a), mean distance to its own: {sp.mean():.4g} (tasks {sp.min():.3g} .. {sp.max():.3g})")
