@@ -2,8 +2,10 @@
 
 Fits a ridge regression from z to the ground-truth task parameters on the training tasks
 (z from their expert data) and reports the error of that probe on the test tasks for each
-warm-start quality. Usage: python bench/context_probe.py RUN_DIR [--seed 0] [--context corro_context]
-(`--context` picks a TD agent's own encoder: focal_context, corro_context).
+warm-start quality. Usage: python bench/context_probe.py RUN_DIR [--seed 0] [--context corro_context] [--per-task]
+(`--context` picks a TD agent's own encoder: focal_context, corro_context; `--per-task` also prints, per test
+task and quality, the probe's error and how far its z lies from the nearest training task's z, against the
+training tasks' own nearest-neighbour distances: is one task's context out of the training distribution?).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--windows", type=int, default=None)
     ap.add_argument("--context", default="context", help="checkpoint name in seed_<s>/ (focal_context, corro_context for the TD agents)")
+    ap.add_argument("--per-task", action="store_true", help="per test task: probe error and distance to the nearest training z")
     args = ap.parse_args()
     run, cfg, fam, model, norms = open_run(args.run, args.seed, context=args.context)
     n_win = cfg.eval.context_windows if args.windows is None else args.windows
@@ -47,12 +50,19 @@ def main() -> None:
         return np.linalg.solve(bias(M).T @ bias(M) + 1e-3 * np.eye(M.shape[1] + 1), bias(M).T @ Y)
 
     print(f"probe fit on train-task expert z: train rmse {np.sqrt(((Zb @ W - Y) ** 2).mean()):.4f}")
+    d_train = np.linalg.norm(Z[:, None] - Z[None], axis=-1) + np.diag(np.full(len(Z), np.inf))
+    if args.per_task:
+        print(f"training tasks' nearest-neighbour z distance: median {np.median(d_train.min(1)):.3f}, max {d_train.min(1).max():.3f}")
     for q in cfg.eval.warm_starts:
         Zt = zs(test, q)
         err = np.linalg.norm(bias(Zt) @ W - Yt, axis=1)
         Wq = fit(zs(train, q))  # the same quality on the train tasks: is the information there at all?
         err_q = np.linalg.norm(bias(Zt) @ Wq - Yt, axis=1)
         print(f"test {q:>6}: param error {err.mean():.4f} (expert-fit probe), {err_q.mean():.4f} (probe fit on {q} z)")
+        if args.per_task:
+            d = np.linalg.norm(Zt[:, None] - Z[None], axis=-1)  # [test, train]
+            cells = [f"{i}: err {e:.3f} nn {d[i].min():.3f} (train {d[i].argmin()})" for i, e in enumerate(err)]
+            print("   " + "; ".join(cells))
 
 
 if __name__ == "__main__":
