@@ -28,6 +28,7 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=None)
     ap.add_argument("--context", default="context", help="checkpoint name in seed_<s>/ (focal_context, corro_context for the TD agents)")
     ap.add_argument("--per-task", action="store_true", help="per test task: probe error and distance to the nearest training z")
+    ap.add_argument("--qualities", nargs="+", default=None, help="warm-start qualities to probe (default: the run's eval.warm_starts)")
     args = ap.parse_args()
     run, cfg, fam, model, norms = open_run(args.run, args.seed, context=args.context)
     n_win = cfg.eval.context_windows if args.windows is None else args.windows
@@ -53,7 +54,7 @@ def main() -> None:
     d_train = np.linalg.norm(Z[:, None] - Z[None], axis=-1) + np.diag(np.full(len(Z), np.inf))
     if args.per_task:
         print(f"training tasks' nearest-neighbour z distance: median {np.median(d_train.min(1)):.3f}, max {d_train.min(1).max():.3f}")
-    for q in cfg.eval.warm_starts:
+    for q in args.qualities or cfg.eval.warm_starts:
         Zt = zs(test, q)
         err = np.linalg.norm(bias(Zt) @ W - Yt, axis=1)
         Wq = fit(zs(train, q))  # the same quality on the train tasks: is the information there at all?
@@ -61,7 +62,8 @@ def main() -> None:
         print(f"test {q:>6}: param error {err.mean():.4f} (expert-fit probe), {err_q.mean():.4f} (probe fit on {q} z)")
         if args.per_task:
             d = np.linalg.norm(Zt[:, None] - Z[None], axis=-1)  # [test, train]
-            cells = [f"{i}: err {e:.3f} nn {d[i].min():.3f} (train {d[i].argmin()})" for i, e in enumerate(err)]
+            near_p = np.linalg.norm(Yt[:, None] - Y[None], axis=-1).argmin(1)  # nearest training task in true parameters
+            cells = [f"{i}: err {e:.3f} nn {d[i].min():.3f} (train {d[i].argmin()}; by parameters {near_p[i]})" for i, e in enumerate(err)]
             print("   " + "; ".join(cells))
 
 
