@@ -66,11 +66,14 @@ def main() -> None:
     own = relabels[np.arange(T)[:, None], np.arange(args.pool)[None], np.arange(T)[:, None]]  # [T, pool, 1+o]
     check = np.abs(own - anchors[..., o + a :]).max()
     print(f"{T} tasks x {args.pool} anchors relabelled under {T} tasks in {time.time() - t0:.0f} s; own task reproduces the recorded (r, s') to {check:.2g}")
-    norm = lambda rows: torch.from_numpy(normalize_transitions(rows, norms, o, a))  # noqa: E731
+
+    def norm(rows: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(normalize_transitions(rows, norms, o, a))
+
     anchors_n = norm(anchors)  # [T, pool, D]
     sa = np.broadcast_to(anchors[:, :, None, : o + a], (T, args.pool, T, o + a))
     negatives_n = norm(np.concatenate([sa, relabels], -1))  # [T, pool, T, D]: anchor (s, a) under each task
-    trs_n = [torch.from_numpy(normalize_transitions(tr, norms, o, a)) for tr in trs]
+    trs_n = [norm(tr) for tr in trs]
     enc = CorroEncoder(anchors.shape[-1], c.h, c.z_dim, c.enc_hidden)
     opt = torch.optim.Adam(enc.parameters(), lr=c.lr)
     B, n = c.batch_tasks, c.corro_negatives
