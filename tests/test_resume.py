@@ -129,3 +129,44 @@ def _try_lock(path, q):
             q.put("got it")
     except StageBusy as e:
         q.put(str(e))
+
+
+class _Clock:
+    """`time` for resume.py: 1000 s pass between any two readings, so the seconds a state
+    records stand out from the real ones of the process that resumes it."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def time(self) -> float:
+        self.now += 1000.0
+        return self.now
+
+
+class _CutWriter(StopAt):
+    def close(self):
+        pass
+
+
+def test_train_seconds_count_every_process_a_stage_ran_in(tmp_path, monkeypatch):
+    from metadiffuser import resume, runs
+    from metadiffuser.checkpoint import read_meta
+    from metadiffuser.cli import main
+    from metadiffuser.methods.planner_agent import pretrain
+
+    out = tmp_path / "run"
+    assert main(["collect", "--preset", "quick", "--out", str(out), "--quiet"]) == 0
+    run = runs.RunDir(out)
+    cfg = dataclasses.replace(runs.load_config(run), save_every=10)
+    state = run.state(0, "context")
+    assert resume.saved_seconds(state) == 0.0
+    with monkeypatch.context() as m:
+        m.setattr(resume, "time", _Clock())
+        m.setattr(runs, "tb_writer", lambda path: _CutWriter(50))
+        with pytest.raises(Boom):
+            pretrain(cfg, run, 0, log=lambda *a: None, progress=False)
+    before = resume.saved_seconds(state)
+    assert before >= 1000.0  # the first process's (fake) seconds, saved with its state
+    pretrain(cfg, run, 0, log=lambda *a: None, progress=False)
+    assert not state.exists()
+    assert read_meta(run.ckpt(0, "context"))["train_seconds"] >= before  # not only the resuming process's ~1 s

@@ -3,11 +3,14 @@
 A state file holds, as safetensors tensors + JSON metadata (nothing pickled): module weights,
 optimiser states, the states of the explicit torch generators and of torch's global RNG, and
 the number of finished steps. Restoring all of them makes the resumed loop draw the same
-batches and noise as an uninterrupted one, so on CPU it ends bit-identical.
+batches and noise as an uninterrupted one, so on CPU it ends bit-identical. It also records the
+seconds the stage has trained so far, so a stage finished over several processes reports its
+whole cost.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +19,7 @@ from typing import IO, Any
 import torch
 from tqdm.auto import tqdm
 
-from metadiffuser.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from metadiffuser.checkpoint import CheckpointError, load_checkpoint, read_meta, save_checkpoint
 
 
 def optimizer_tensors(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list]:
@@ -43,10 +46,13 @@ class TrainingState:
     """Saves and restores one training loop's state at `path` (kind `train-state`, tagged with
     the config hash of the run, so a state from another config is never resumed)."""
 
-    def __init__(self, path: Path | None, config_hash: str, modules: dict, optimizers: dict, generators: dict):
+    def __init__(self, path: Path | None, config_hash: str, modules: dict, optimizers: dict, generators: dict, earlier_seconds: float = 0.0):
         self.path = Path(path) if path is not None else None
         self.config_hash = config_hash
         self.modules, self.optimizers, self.generators = modules, optimizers, generators
+        # seconds trained by the processes before this one (`saved_seconds` of the state resumed from)
+        self.earlier_seconds = earlier_seconds
+        self._started = time.time()
 
     def save(self, step: int, extra: dict | None = None) -> None:
         if self.path is None:
@@ -62,7 +68,14 @@ class TrainingState:
         for name, g in self.generators.items():
             tensors[f"rng.{name}"] = g.get_state()
         tensors["rng.__global__"] = torch.get_rng_state()
-        meta = {"kind": "train-state", "config_hash": self.config_hash, "step": int(step), "param_groups": groups, **(extra or {})}
+        meta = {
+            "kind": "train-state",
+            "config_hash": self.config_hash,
+            "step": int(step),
+            "param_groups": groups,
+            "train_seconds": self.earlier_seconds + time.time() - self._started,
+            **(extra or {}),
+        }
         save_checkpoint(self.path, tensors, meta)
 
     def load(self) -> int:
@@ -86,6 +99,17 @@ class TrainingState:
     def clear(self) -> None:
         if self.path is not None:
             clear_state(self.path)
+
+
+def saved_seconds(path: Path | None) -> float:
+    """The training seconds an interrupted stage's state file records (0 without one, or for a
+    state written before they were recorded): what the processes before a resume spent."""
+    if path is None or not Path(path).exists():
+        return 0.0
+    try:
+        return float(read_meta(Path(path)).get("train_seconds", 0.0))
+    except CheckpointError:  # unreadable: resuming will refuse it with the reason
+        return 0.0
 
 
 def clear_state(path: Path) -> None:
@@ -195,9 +219,10 @@ class TrainRuntime:
     # their state names, e.g. "ema"), so a stage can keep what its model was at that step
     snapshot_every: int = 0
     on_snapshot: Callable[[int, dict], None] | None = None
+    earlier_seconds: float = 0.0  # what the stage trained before this process (`saved_seconds`), for its train_seconds
 
     def state(self, modules: dict, optimizers: dict) -> TrainingState:
-        return TrainingState(self.state_path, self.config_hash, modules, optimizers, {"gen": self.generator})
+        return TrainingState(self.state_path, self.config_hash, modules, optimizers, {"gen": self.generator}, self.earlier_seconds)
 
     def loop(self, desc: str, total: int, step_fn, state: TrainingState, tag: str) -> None:
         every, hook = self.snapshot_every, self.on_snapshot

@@ -28,7 +28,7 @@ from metadiffuser.config import RUNTIME_KEYS, Config, config_from_json
 from metadiffuser.data.episodes import DatasetError
 from metadiffuser.data.storage import read_index
 from metadiffuser.envs import TaskFamily, get_family
-from metadiffuser.resume import StageLock, TrainRuntime, clear_state
+from metadiffuser.resume import StageLock, TrainRuntime, clear_state, saved_seconds
 from metadiffuser.runtime import resolve_device, tb_writer
 
 CONTEXT_SECTIONS = ("data", "context")
@@ -168,13 +168,16 @@ def hash_if_pending(cfg: Config, ckpt: Path, kind: str, sections: tuple[str, ...
 def training(cfg: Config, run: RunDir, seed: int, stage: str, section_hash: str, generator: torch.Generator, force: bool, progress: bool) -> Iterator[TrainRuntime]:
     """The runtime of one stage's training: its TensorBoard writer (closed afterwards) and its
     resumable state, started afresh with `force` and removed only when the body finished (it
-    writes the stage's checkpoint), so a failure leaves the state to resume from."""
+    writes the stage's checkpoint), so a failure leaves the state to resume from. A resumed
+    stage's `rt.earlier_seconds` says what it trained before; the body subtracts them from its
+    start time, so `train_seconds` counts every process the stage ran in."""
     state = run.state(seed, stage)
     if force:
         clear_state(state)
     writer = tb_writer(run.tb(f"seed_{seed}/{stage}"))
+    earlier = saved_seconds(state)
     try:
-        yield TrainRuntime(generator, resolve_device(cfg.device), writer, progress, state, section_hash, cfg.save_every)
+        yield TrainRuntime(generator, resolve_device(cfg.device), writer, progress, state, section_hash, cfg.save_every, earlier_seconds=earlier)
     finally:
         writer.close()
     clear_state(state)

@@ -57,6 +57,7 @@ def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log
     enc = _registry().encoder_of(cfg)
     fixed_z = gt_contexts(family, tasks, cfg.context.z_dim) if enc.ground_truth else None
     with training(cfg, run, seed, name, h, seed_everything(seed), force, progress) as rt:
+        t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
         model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, rt, fixed_z, enc.build, enc.objective)
         meta = stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, t0, context=asdict(cfg.context))
         save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
@@ -87,6 +88,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     if cfg.context.reward_arch == "unet":  # J's model, on the same z bank; its own generator, so the mlp runs stay as they were
         returns = return_windows([[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))], norms, cfg.diffusion.horizon, family.obs_dim, family.act_dim)
         with training(cfg, run, seed, "window_reward", h, seed_everything(seed + 4), force, progress) as rt:
+            t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
             wr = train_window_return(window_return_model(cfg, family.obs_dim, family.act_dim), returns, z_bank, cfg.context.steps, cfg.context.lr, 256, rt)
         extra = module_tensors(wr, "window_reward")
     def meta(**more) -> dict:
@@ -99,6 +101,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
         save_checkpoint(run.snapshot(seed, "diffusion", step), {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta(snapshot_step=step))
 
     with training(cfg, run, seed, "diffusion", h, gen, force, progress) as rt:
+        t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
         rt = replace(rt, snapshot_every=cfg.snapshot_every, on_snapshot=keep_snapshot)
         model = _registry().generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
         save_checkpoint(ckpt, {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta())

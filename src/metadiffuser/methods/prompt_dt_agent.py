@@ -36,6 +36,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     model = PromptDT(family.obs_dim, family.act_dim, cfg.prompt_dt, family.episode_length)
     t0 = time.time()
     with training(cfg, run, seed, "prompt_dt", h, seed_everything(seed + 2), force, progress) as rt:
+        t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
         model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, rt)
         # a fixed target return, as the original's per-env constant
         meta = stage_meta("prompt-dt", cfg, seed, family, SECTIONS, h, t0, max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))

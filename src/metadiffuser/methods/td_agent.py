@@ -127,6 +127,7 @@ def _spec(name: str) -> AgentSpec:
         data = transitions_of(datasets, [k % len(tasks) for k in range(len(datasets))], norms.obs)  # quality-major
         t0 = time.time()
         with training(cfg, run, seed, name, h, gen, force, progress) as rt:
+            t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
             model = train_brac(cfg.td, data, z_bank, Brac(family.obs_dim, family.act_dim, cfg.context.z_dim, cfg.td), rt)
             meta = stage_meta(name, cfg, seed, family, SECTIONS, h, t0, alpha=float(model.alpha))
             save_checkpoint(ckpt, {**module_tensors(model.policy, "policy"), **norms.state_dict()}, meta)
