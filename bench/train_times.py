@@ -1,7 +1,7 @@
 """Training time of every stage of the given runs, from their checkpoints' metadata.
 
-Each stage checkpoint's JSON records `train_seconds` (wall time of the stage in that process; a
-stage resumed after an interruption counts only its last part). Usage:
+Each stage checkpoint's JSON records `train_seconds`: the stage's wall time, summed over every process
+it ran in since commit 66a08b7 (a stage resumed by earlier code counts only its last part). Usage:
 python bench/train_times.py RUN_DIR [RUN_DIR ...]
 """
 
