@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
@@ -220,6 +220,12 @@ class TrainRuntime:
     snapshot_every: int = 0
     on_snapshot: Callable[[int, dict], None] | None = None
     earlier_seconds: float = 0.0  # what the stage trained before this process (`saved_seconds`), for its train_seconds
+    started: float = field(default_factory=lambda: time.time())  # when this process's part of the stage began
+
+    def seconds(self) -> float:
+        """Seconds the stage has trained so far, over every process it ran in (a resumed stage's
+        earlier ones included): what its checkpoint's `train_seconds` records."""
+        return self.earlier_seconds + time.time() - self.started
 
     def state(self, modules: dict, optimizers: dict) -> TrainingState:
         return TrainingState(self.state_path, self.config_hash, modules, optimizers, {"gen": self.generator}, self.earlier_seconds)

@@ -16,7 +16,6 @@ from __future__ import annotations
 import functools
 import json
 import shutil
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -127,9 +126,10 @@ def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[st
         raise CheckpointError(f"{path} was trained with another config; it differs in {'; '.join(diff)}") from None
 
 
-def stage_meta(kind: str, cfg: Config, seed: int, family: TaskFamily, sections: tuple[str, ...], config_hash: str, t0: float, **extra) -> dict:
-    """The JSON metadata every stage checkpoint carries: what made it, and with which config
-    (`config_hash` = `cfg.section_hash(*sections)`, which the stage already computed)."""
+def stage_meta(kind: str, cfg: Config, seed: int, family: TaskFamily, sections: tuple[str, ...], config_hash: str, train_seconds: float, **extra) -> dict:
+    """The JSON metadata every stage checkpoint carries: what made it, with which config
+    (`config_hash` = `cfg.section_hash(*sections)`, which the stage already computed) and how long it
+    trained (`train_seconds`: its runtime's `rt.seconds()`, which counts a resumed stage's earlier processes)."""
     return {
         "kind": kind,
         "config_hash": config_hash,
@@ -139,7 +139,7 @@ def stage_meta(kind: str, cfg: Config, seed: int, family: TaskFamily, sections: 
         "act_dim": family.act_dim,
         **extra,
         "sections": {n: cfg.section(n) for n in sections},
-        "train_seconds": time.time() - t0,
+        "train_seconds": train_seconds,
     }
 
 
@@ -168,9 +168,9 @@ def hash_if_pending(cfg: Config, ckpt: Path, kind: str, sections: tuple[str, ...
 def training(cfg: Config, run: RunDir, seed: int, stage: str, section_hash: str, generator: torch.Generator, force: bool, progress: bool) -> Iterator[TrainRuntime]:
     """The runtime of one stage's training: its TensorBoard writer (closed afterwards) and its
     resumable state, started afresh with `force` and removed only when the body finished (it
-    writes the stage's checkpoint), so a failure leaves the state to resume from. A resumed
-    stage's `rt.earlier_seconds` says what it trained before; the body subtracts them from its
-    start time, so `train_seconds` counts every process the stage ran in."""
+    writes the stage's checkpoint), so a failure leaves the state to resume from. The runtime
+    starts its clock here with what a resumed stage trained before (`saved_seconds`), so
+    `rt.seconds()` counts every process the stage ran in."""
     state = run.state(seed, stage)
     if force:
         clear_state(state)

@@ -7,7 +7,6 @@
 
 from __future__ import annotations
 
-import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -53,15 +52,13 @@ def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log
     family, tasks, by_q = train_data(cfg, run)
     norms = fit_normalizers([ds for q in by_q for ds in by_q[q]])
     windows, trans = context_data(cfg, family, by_q, norms)
-    t0 = time.time()
     enc = _registry().encoder_of(cfg)
     fixed_z = gt_contexts(family, tasks, cfg.context.z_dim) if enc.ground_truth else None
     with training(cfg, run, seed, name, h, seed_everything(seed), force, progress) as rt:
-        t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
         model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, rt, fixed_z, enc.build, enc.objective)
-        meta = stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, t0, context=asdict(cfg.context))
+        meta = stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, rt.seconds(), context=asdict(cfg.context))
         save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
-    log(f"[pretrain] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+    log(f"[pretrain] seed {seed}: {meta['train_seconds']:.1f}s -> {ckpt}")
 
 
 def training_z_bank(cfg: Config, family: TaskFamily, tasks: list[Task], context: ContextModel, windows: Ragged, gen: torch.Generator) -> torch.Tensor:
@@ -83,29 +80,31 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     windows, _ = context_data(cfg, family, by_q, norms)
     gen = seed_everything(seed + 1)
     z_bank = training_z_bank(cfg, family, tasks, context, windows, gen)
-    t0 = time.time()
-    extra = {}
+    extra, reward_seconds = {}, 0.0
     if cfg.context.reward_arch == "unet":  # J's model, on the same z bank; its own generator, so the mlp runs stay as they were
         returns = return_windows([[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))], norms, cfg.diffusion.horizon, family.obs_dim, family.act_dim)
         with training(cfg, run, seed, "window_reward", h, seed_everything(seed + 4), force, progress) as rt:
-            t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
             wr = train_window_return(window_return_model(cfg, family.obs_dim, family.act_dim), returns, z_bank, cfg.context.steps, cfg.context.lr, 256, rt)
+            reward_seconds = rt.seconds()  # J's model is trained for this stage: its checkpoint counts the time
         extra = module_tensors(wr, "window_reward")
-    def meta(**more) -> dict:
-        return stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, t0, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion), **more)
-
-    def keep_snapshot(step: int, modules: dict) -> None:
-        # what the finished checkpoint would hold at this step: the EMA weights where the trainer keeps
-        # them (diffusion), else its model (CVAE)
-        model = modules["ema"] if "ema" in modules else modules["model"]
-        save_checkpoint(run.snapshot(seed, "diffusion", step), {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta(snapshot_step=step))
 
     with training(cfg, run, seed, "diffusion", h, gen, force, progress) as rt:
-        t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
+
+        def meta(**more) -> dict:
+            seconds = reward_seconds + rt.seconds()
+            return stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, seconds, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion), **more)
+
+        def keep_snapshot(step: int, modules: dict) -> None:
+            # what the finished checkpoint would hold at this step: the EMA weights where the trainer keeps
+            # them (diffusion), else its model (CVAE)
+            model = modules["ema"] if "ema" in modules else modules["model"]
+            save_checkpoint(run.snapshot(seed, "diffusion", step), {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta(snapshot_step=step))
+
         rt = replace(rt, snapshot_every=cfg.snapshot_every, on_snapshot=keep_snapshot)
         model = _registry().generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
-        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta())
-    log(f"[train] seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+        final = meta()
+        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, final)
+    log(f"[train] seed {seed}: {final['train_seconds']:.1f}s -> {ckpt}")
 
 
 def window_return_model(cfg: Config, obs_dim: int, act_dim: int) -> WindowReturnModel:

@@ -3,8 +3,6 @@ trajectories -> seed_<s>/prompt_dt.safetensors; no context model."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
 
@@ -34,14 +32,12 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     scale = float(max(np.abs(returns).max(), 1e-6))
     segments = Segments.from_datasets(expert, obs_norm, scale)
     model = PromptDT(family.obs_dim, family.act_dim, cfg.prompt_dt, family.episode_length)
-    t0 = time.time()
     with training(cfg, run, seed, "prompt_dt", h, seed_everything(seed + 2), force, progress) as rt:
-        t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
         model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, rt)
         # a fixed target return, as the original's per-env constant
-        meta = stage_meta("prompt-dt", cfg, seed, family, SECTIONS, h, t0, max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
+        meta = stage_meta("prompt-dt", cfg, seed, family, SECTIONS, h, rt.seconds(), max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
         save_checkpoint(ckpt, {**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
-    log(f"[train] prompt-dt seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+    log(f"[train] prompt-dt seed {seed}: {meta['train_seconds']:.1f}s -> {ckpt}")
 
 
 def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> PromptDTAgent:

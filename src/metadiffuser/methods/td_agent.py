@@ -17,8 +17,6 @@ encoder's objective and the policy differ.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
 
@@ -125,13 +123,11 @@ def _spec(name: str) -> AgentSpec:
         z_bank = learned_z_bank(context, windows, len(tasks), len(cfg.context.train_qualities), cfg.td.z_bank, cfg.td.z_windows, gen)
         datasets = [ds for q in cfg.td.train_qualities for ds in load_datasets(run.data, family, tasks, q)]
         data = transitions_of(datasets, [k % len(tasks) for k in range(len(datasets))], norms.obs)  # quality-major
-        t0 = time.time()
         with training(cfg, run, seed, name, h, gen, force, progress) as rt:
-            t0 -= rt.earlier_seconds  # a resumed stage counts the processes before this one
             model = train_brac(cfg.td, data, z_bank, Brac(family.obs_dim, family.act_dim, cfg.context.z_dim, cfg.td), rt)
-            meta = stage_meta(name, cfg, seed, family, SECTIONS, h, t0, alpha=float(model.alpha))
+            meta = stage_meta(name, cfg, seed, family, SECTIONS, h, rt.seconds(), alpha=float(model.alpha))
             save_checkpoint(ckpt, {**module_tensors(model.policy, "policy"), **norms.state_dict()}, meta)
-        log(f"[train] {name} seed {seed}: {time.time() - t0:.1f}s -> {ckpt}")
+        log(f"[train] {name} seed {seed}: {meta['train_seconds']:.1f}s -> {ckpt}")
 
     def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> TDAgent:
         cfg = agent_config(cfg, encoder)
