@@ -46,13 +46,14 @@ class TrainingState:
     """Saves and restores one training loop's state at `path` (kind `train-state`, tagged with
     the config hash of the run, so a state from another config is never resumed)."""
 
-    def __init__(self, path: Path | None, config_hash: str, modules: dict, optimizers: dict, generators: dict, earlier_seconds: float = 0.0):
+    def __init__(self, path: Path | None, config_hash: str, modules: dict, optimizers: dict, generators: dict, seconds: Callable[[], float] | None = None):
         self.path = Path(path) if path is not None else None
         self.config_hash = config_hash
         self.modules, self.optimizers, self.generators = modules, optimizers, generators
-        # seconds trained by the processes before this one (`saved_seconds` of the state resumed from)
-        self.earlier_seconds = earlier_seconds
-        self._started = time.time()
+        # the stage's clock (`TrainRuntime.seconds`: earlier processes included), saved with the state
+        # so a resumed stage goes on counting; by default the seconds since this state was made
+        started = time.time()
+        self._seconds = seconds or (lambda: time.time() - started)
 
     def save(self, step: int, extra: dict | None = None) -> None:
         if self.path is None:
@@ -73,7 +74,7 @@ class TrainingState:
             "config_hash": self.config_hash,
             "step": int(step),
             "param_groups": groups,
-            "train_seconds": self.earlier_seconds + time.time() - self._started,
+            "train_seconds": self._seconds(),
             **(extra or {}),
         }
         save_checkpoint(self.path, tensors, meta)
@@ -228,7 +229,7 @@ class TrainRuntime:
         return self.earlier_seconds + time.time() - self.started
 
     def state(self, modules: dict, optimizers: dict) -> TrainingState:
-        return TrainingState(self.state_path, self.config_hash, modules, optimizers, {"gen": self.generator}, self.earlier_seconds)
+        return TrainingState(self.state_path, self.config_hash, modules, optimizers, {"gen": self.generator}, self.seconds)
 
     def loop(self, desc: str, total: int, step_fn, state: TrainingState, tag: str) -> None:
         every, hook = self.snapshot_every, self.on_snapshot
