@@ -222,3 +222,16 @@ def test_arm_seeds_give_the_trained_arms_fewer_seeds_than_the_base():
     assert evals["udiffuser"] == (0,) and evals["base"] == (0, 1, 2) and all(s == (0, 1, 2) for k, s in evals.items() if k.startswith("base:"))
     with pytest.raises(ValueError, match="must be among --seeds"):
         plan_experiment(exp, base, Path("out"), arm_seeds=(3,))
+
+
+def test_select_arms_keeps_the_named_columns_and_the_oracle():
+    """--arms: a column or its first word selects arms; a name that is no column is an error naming the columns."""
+    from metadiffuser.experiments.definitions import get_experiment, select_arms
+
+    ws = select_arms(get_experiment("warm-start"), ("MetaDiffuser", "Prompt-DT"))
+    assert [a.column for a in ws.arms] == [f"{m} {q}" for m in ("Prompt-DT", "MetaDiffuser") for q in ("expert", "medium", "random")]
+    main = select_arms(get_experiment("main"), ("FOCAL",))
+    assert [a.column for a in main.arms] == ["FOCAL", "Oracle"]
+    assert [a.column for a in select_arms(get_experiment("warm-start"), ("CORRO medium",)).arms] == ["CORRO medium"]
+    with pytest.raises(ValueError, match="'Focal': not a column of main; its columns: FOCAL, CVAE-Planner"):
+        select_arms(get_experiment("main"), ("Focal",))

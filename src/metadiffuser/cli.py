@@ -127,12 +127,15 @@ def report_main(argv: list[str]) -> int:
 
 
 def experiment_main(argv: list[str]) -> int:
-    from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment
+    from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment, select_arms
     from metadiffuser.experiments.jobs import RayExecutor
     from metadiffuser.experiments.runner import publish_tables, run_experiment
     from metadiffuser.runtime import set_threads
 
-    usage = f"usage: metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--arm-seeds 0] [--out DIR] [--publish DIR] [CONFIG FLAGS]\nNAME: {' '.join(EXPERIMENTS)}"
+    usage = (
+        "usage: metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--arm-seeds 0] [--arms COLUMN ...] [--out DIR] [--publish DIR] [CONFIG FLAGS]\n"
+        f"NAME: {' '.join(EXPERIMENTS)}"
+    )
     if _wants_help(argv) and (not argv or argv[0].startswith("-")):
         print(usage)
         return 0
@@ -148,12 +151,17 @@ def experiment_main(argv: list[str]) -> int:
     pre.add_argument(
         "--arm-seeds", type=int, nargs="+", default=None, help="seeds of the arms that train models of their own (baselines, ablations); default: --seeds; a subset of them"
     )
+    pre.add_argument(
+        "--arms", nargs="+", default=None, help="run only these columns (a column, or its first word: Prompt-DT takes its three warm starts); the Oracle is always kept"
+    )
     pre.add_argument("--publish", type=Path, default=None, help="also copy the tables to DIR/<experiment>-<env>.md|.csv (e.g. docs/results)")
     pre.add_argument("--executor", default="local", choices=("local", "ray"), help="where the jobs run: here, in order, or as Ray tasks")
     pre.add_argument("--address", default=None, help="--executor ray: the cluster to join (default: start a local one)")
     pre.add_argument("--ray.num-cpus", dest="ray_num_cpus", type=float, default=1.0, help="--executor ray: CPUs each task declares")
     pre.add_argument("--ray.num-gpus", dest="ray_num_gpus", type=float, default=0.0, help="--executor ray: GPUs each task declares")
     known, rest = pre.parse_known_args(argv[1:])
+    if known.arms is not None:
+        exp = select_arms(exp, tuple(known.arms))
     if _wants_help(rest):
         print(pre.format_help())
     cfg = _parse_config(make_config(known.env, known.preset), rest, f"metadiffuser experiment {exp.name}")

@@ -7,7 +7,7 @@ runs of their own that reuse the base run's datasets and context models where th
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 
 @dataclass(frozen=True)
@@ -135,6 +135,20 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
     )
 }
+
+
+def select_arms(exp: Experiment, names: tuple[str, ...]) -> Experiment:
+    """The experiment with only the arms named (a column, or its first word: "Prompt-DT" takes
+    "Prompt-DT expert" / "medium" / "random"), and the Oracle, which costs no run: e.g. the paper's
+    Meta-World table compares MetaDiffuser and Prompt-DT only, so CORRO's arms are left out there."""
+    unknown = [n for n in names if not any(_names_arm(n, a) for a in exp.arms)]
+    if unknown:
+        raise ValueError(f"--arms {' '.join(map(repr, unknown))}: not a column of {exp.name}; its columns: {', '.join(a.column for a in exp.arms)}")
+    return replace(exp, arms=tuple(a for a in exp.arms if a.oracle or any(_names_arm(n, a) for n in names)))
+
+
+def _names_arm(name: str, arm: Arm) -> bool:
+    return arm.column == name or arm.column.split(" ")[0] == name
 
 
 def get_experiment(name: str) -> Experiment:
