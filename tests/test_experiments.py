@@ -232,6 +232,7 @@ def test_select_arms_keeps_the_named_columns_and_the_oracle():
     assert [a.column for a in ws.arms] == [f"{m} {q}" for m in ("Prompt-DT", "MetaDiffuser") for q in ("expert", "medium", "random")]
     main = select_arms(get_experiment("main"), ("FOCAL",))
     assert [a.column for a in main.arms] == ["FOCAL", "Oracle"]
+    assert main.left_out == ("CVAE-Planner", "CORRO", "Prompt-DT", "MetaDiffuser")
     assert [a.column for a in select_arms(get_experiment("warm-start"), ("CORRO medium",)).arms] == ["CORRO medium"]
     with pytest.raises(ValueError, match="'Focal': not a column of main; its columns: FOCAL, CVAE-Planner"):
         select_arms(get_experiment("main"), ("Focal",))

@@ -79,6 +79,11 @@ def test_experiment_tables_show_success_rates(tmp_path):
     text = (tmp_path / "warm-start.md").read_text()
     assert "| success_rate | oracle_success_rate |" in text and "| 0.900 | 1.000 |" in text
     assert "orderings" not in text  # no claim of Table 2 has both its columns here
+    assert "Left out" not in text
+    from metadiffuser.experiments.definitions import select_arms
+
+    write_tables(select_arms(get_experiment("warm-start"), ("MetaDiffuser", "Prompt-DT")), make_config("point-robot", "quick"), tmp_path, [row])
+    assert "Left out of this run (`--arms`): CORRO expert, CORRO medium, CORRO random." in (tmp_path / "warm-start.md").read_text()
 
 
 def test_the_medium_calibration_is_part_of_the_data_identity():

@@ -68,6 +68,7 @@ class Experiment:
     arms: tuple[Arm, ...]
     missing: tuple[str, ...] = ()  # paper columns this library does not implement yet
     claims: tuple[Claim, ...] = ()  # the paper's orderings, reported as holding or not
+    left_out: tuple[str, ...] = ()  # columns `select_arms` (--arms) dropped from this run
 
 
 def _sweep(key: str, label: str, values) -> tuple[Arm, ...]:
@@ -144,7 +145,8 @@ def select_arms(exp: Experiment, names: tuple[str, ...]) -> Experiment:
     unknown = [n for n in names if not any(_names_arm(n, a) for a in exp.arms)]
     if unknown:
         raise ValueError(f"--arms {' '.join(map(repr, unknown))}: not a column of {exp.name}; its columns: {', '.join(a.column for a in exp.arms)}")
-    return replace(exp, arms=tuple(a for a in exp.arms if a.oracle or any(_names_arm(n, a) for n in names)))
+    keep = tuple(a for a in exp.arms if a.oracle or any(_names_arm(n, a) for n in names))
+    return replace(exp, arms=keep, left_out=exp.left_out + tuple(a.column for a in exp.arms if a not in keep))
 
 
 def _names_arm(name: str, arm: Arm) -> bool:

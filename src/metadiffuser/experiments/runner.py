@@ -113,6 +113,8 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict], arm
     columns = COLUMNS + (["success_rate", "oracle_success_rate"] if rows and all("success_rate" in r for r in rows) else [])
     table = markdown_table(rows, columns)
     missing = f"\nNot implemented yet (paper columns): {', '.join(exp.missing)}.\n" if exp.missing else ""
+    if exp.left_out:
+        missing += f"\nLeft out of this run (`--arms`): {', '.join(exp.left_out)}.\n"
     text = (
         f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n"
         f"Preset `{base.preset}`, seeds {list(base.seeds)}{_arm_seeds_text(base, arm_seeds)}; mean over seeds of the per-seed mean return on the test "
