@@ -1,0 +1,66 @@
+"""Does a trained planner solve one goal, with which solver, and with whose context?
+
+Runs `evaluate`'s planner on one training or test task of a finished run with the z inferred from
+one task's expert data (its own by default, or a training task's: an in-distribution z), under a
+solver given as ddpm | ddim[:steps[:eta]], and prints the returns and Meta-World successes. It
+separates "the context is wrong" (own z fails, a training z works) from "the model cannot do the
+task" (fails on a training task with its own z) and a solver's share (DDPM works, DDIM does not).
+Usage: python bench/goal_probe.py RUN_DIR --seed 1 --task train:0 --solver ddim:10:0 [--episodes 2] [--z train:3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metadiffuser.data.storage import load_task_dataset
+from metadiffuser.evaluation.rollout import run_episodes
+from metadiffuser.loading import load_agent
+from metadiffuser.planning.planner import ReplanningPolicy
+from metadiffuser.runs import RunDir, family_of, load_config
+from metadiffuser.runtime import seed_everything
+
+
+def pick(family, name: str):
+    """'train:I' or 'test:I' -> (task, index)."""
+    split, _, i = name.partition(":")
+    if split not in ("train", "test") or not i.isdigit():
+        raise SystemExit(f"--task / --z take train:I or test:I, got {name!r}")
+    return (family.train_tasks() if split == "train" else family.test_tasks())[int(i)], int(i)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--task", default="test:0")
+    ap.add_argument("--z", default="", help="the task whose expert data give z (default: --task)")
+    ap.add_argument("--solver", default="ddpm", help="ddpm | ddim[:steps[:eta]]")
+    ap.add_argument("--episodes", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    run = RunDir(args.run)
+    cfg = load_config(run)
+    name, *rest = args.solver.split(":")
+    steps = None if name == "ddpm" else int(rest[0]) if rest else 10
+    eta = float(rest[1]) if len(rest) > 1 else 0.0
+    cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, solver=name, sample_steps=steps, eta=eta))
+    family = family_of(cfg)
+    (task, idx), (ztask, _) = pick(family, args.task), pick(family, args.z or args.task)
+    agent = load_agent(cfg, run, args.seed, torch.device("cpu"))
+    z = agent.contexts([load_task_dataset(run.data, family, ztask, "expert")], torch.Generator().manual_seed(1000))
+    E = args.episodes
+    policy = ReplanningPolicy(agent.planner, z.repeat_interleave(E, dim=0), seed_everything(12345 + args.seed))
+    success = np.zeros((1, E), dtype=bool)
+    t = time.time()
+    rets = run_episodes(family, [task], policy, E, seed=1000 * args.seed + idx * E, success=success)[0]
+    print(f"seed {args.seed} {args.task} z={args.z or 'own'} {args.solver}: returns {' '.join(f'{r:.1f}' for r in rets)}, success {success[0].tolist()} ({time.time() - t:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
