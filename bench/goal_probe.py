@@ -58,7 +58,8 @@ def main() -> None:
     policy = ReplanningPolicy(agent.planner, z.repeat_interleave(E, dim=0), seed_everything(12345 + args.seed))
     success = np.zeros((1, E), dtype=bool)
     t = time.time()
-    rets = run_episodes(family, [task], policy, E, seed=1000 * args.seed + idx * E, success=success)[0]
+    env_seed = 1000 * args.seed + idx * cfg.eval.episodes_per_task  # evaluate's seeds for a test task's episodes (as context_swap.py)
+    rets = run_episodes(family, [task], policy, E, seed=env_seed, success=success)[0]
     print(f"seed {args.seed} {args.task} z={args.z or 'own'} {args.solver}: returns {' '.join(f'{r:.1f}' for r in rets)}, success {success[0].tolist()} ({time.time() - t:.0f} s)")
 
 
