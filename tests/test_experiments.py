@@ -3,6 +3,8 @@ the paper's numbers, and an experiment rerun recomputes nothing."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -38,8 +40,6 @@ def test_overrides_and_definitions():
 
 
 def test_a_finished_run_with_other_evaluation_settings_becomes_a_tagged_evaluation(tmp_path):
-    import json
-
     from metadiffuser.experiments.jobs import run_jobs, settings_tag, split_evaluation
 
     stored = make_config("point-robot", "quick")
@@ -51,9 +51,12 @@ def test_a_finished_run_with_other_evaluation_settings_becomes_a_tagged_evaluati
     assert tag == "sample_steps-10.solver-ddim.warm_starts-expert"
     assert train_cfg.planner == stored.planner and train_cfg.eval == stored.eval and train_cfg.seeds == (0, 1)
     jobs = run_jobs(ddim, root)
-    assert [j.kind for j in jobs] == ["prepare", "train", "train", "train", "train", "evaluate"] and jobs[-1].tag == tag and jobs[-1].cfg == ddim
-    assert [(j.seed, j.stage) for j in jobs[1:-1]] == [(0, "pretrain"), (0, "train"), (1, "pretrain"), (1, "train")]  # one job per stage
-    assert all(j.cfg == train_cfg for j in jobs[:-1])
+    assert [j.kind for j in jobs] == ["prepare", *["train"] * 4, *["evaluate"] * 3] and all(j.tag == tag and j.cfg == ddim for j in jobs[-3:])
+    assert [(j.seed, j.stage) for j in jobs[1:-3]] == [(0, "pretrain"), (0, "train"), (1, "pretrain"), (1, "train")]  # one job per stage
+    assert all(j.cfg == train_cfg for j in jobs[:-3])
+    # each seed is evaluated as soon as it is trained; the last job gathers them into the results file
+    assert [(j.seed, j.deps) for j in jobs[-3:-1]] == [(0, (jobs[2].key,)), (1, (jobs[4].key,))]
+    assert jobs[-1].seed is None and jobs[-1].deps == (jobs[-3].key, jobs[-2].key)
     assert split_evaluation(with_overrides(stored, {"seeds": (3,)}), root)[1] == ""  # same settings: untagged
     other = with_overrides(ddim, {"diffusion.steps": 7})  # trains something else: no tag, the config guard will refuse it
     assert split_evaluation(other, root) == (other, "")
@@ -218,7 +221,8 @@ def test_arm_seeds_give_the_trained_arms_fewer_seeds_than_the_base():
     trains = {(j.run.name, j.seed) for j in jobs if j.kind == "train"}
     assert trains == {("base", 0), ("base", 1), ("base", 2), ("udiffuser", 0)}
     assert [j.stage for j in jobs if j.kind == "train" and j.run.name == "udiffuser"] == ["pretrain", "train"]
-    evals = {j.run.name + (f":{j.tag}" if j.tag else ""): j.cfg.seeds for j in jobs if j.kind == "evaluate"}
+    evals = {j.run.name + (f":{j.tag}" if j.tag else ""): j.cfg.seeds for j in jobs if j.kind == "evaluate" and j.seed is None}
+    assert {(j.run.name, j.seed) for j in jobs if j.kind == "evaluate" and j.seed is not None and not j.tag} == {("base", 0), ("base", 1), ("base", 2), ("udiffuser", 0)}
     assert evals["udiffuser"] == (0,) and evals["base"] == (0, 1, 2) and all(s == (0, 1, 2) for k, s in evals.items() if k.startswith("base:"))
     with pytest.raises(ValueError, match="must be among --seeds"):
         plan_experiment(exp, base, Path("out"), arm_seeds=(3,))
@@ -236,3 +240,26 @@ def test_select_arms_keeps_the_named_columns_and_the_oracle():
     assert [a.column for a in select_arms(get_experiment("warm-start"), ("CORRO medium",)).arms] == ["CORRO medium"]
     with pytest.raises(ValueError, match="'Focal': not a column of main; its columns: FOCAL, CVAE-Planner"):
         select_arms(get_experiment("main"), ("Focal",))
+
+
+def test_seeds_evaluated_as_jobs_of_their_own_give_the_results_of_one_evaluation(tmp_path):
+    """evaluate <run> seed s fills the evaluation cache only; the gathering job's results.json is the
+    one a single `pipeline.evaluate` of every seed writes, byte for byte."""
+    from metadiffuser import pipeline
+    from metadiffuser.experiments.jobs import execute, run_jobs
+    from metadiffuser.runs import RunDir
+
+    cfg = with_overrides(make_config("point-robot", "quick"), {"seeds": (0, 1), "threads": 1, "eval.warm_starts": ("expert",), "eval.episodes_per_task": 1})
+    run = RunDir(tmp_path / "run")
+    jobs = run_jobs(cfg, run.root)
+    for job in jobs[:-1]:
+        execute(job, log=lambda *_: None, progress=False)
+    assert not run.results()[0].exists() and len(json.loads((run.root / "evaluations.json").read_text())["entries"]) == 2
+    log: list[str] = []
+    execute(jobs[-1], log=log.append, progress=False)
+    assert sum("kept from an earlier evaluation" in line for line in log) == 2  # the gather evaluates nothing itself
+    gathered = run.results()[0].read_bytes()
+    (run.root / "evaluations.json").unlink()
+    run.results()[0].unlink()
+    pipeline.evaluate(cfg, run, log=lambda *_: None, progress=False)
+    assert run.results()[0].read_bytes() == gathered

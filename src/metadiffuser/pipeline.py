@@ -11,6 +11,7 @@ A stage whose output exists and was made with the same config is skipped, so an 
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import asdict
@@ -31,6 +32,7 @@ from metadiffuser.evaluation.report import csv_table, make_record, markdown_tabl
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
 from metadiffuser.loading import load_agent
 from metadiffuser.methods.registry import agent_of, method_name
+from metadiffuser.resume import StageLock
 from metadiffuser.runs import RunDir, collection_settings, family_of, locked, reuse_from, save_config
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads
 
@@ -91,43 +93,85 @@ def train_stage(cfg: Config, run: RunDir, seed: int, name: str, force: bool = Fa
 
 
 # --------------------------------------------------------------------------- evaluate
-@locked("evaluate")
-def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:
+class _MetaTest:
+    """What every seed's meta-test shares: the test tasks, the Oracle's return on them and the
+    warm-start datasets, made on first use, so a seed whose evaluations are all cached costs none."""
+
+    def __init__(self, cfg: Config, run: RunDir):
+        self.cfg, self.run = cfg, run
+        self.family = family_of(cfg)
+        self.test = self.family.test_tasks()
+
+    @functools.cached_property
+    def oracle(self) -> tuple[np.ndarray, np.ndarray]:
+        E = self.cfg.eval.episodes_per_task
+        success = np.zeros((len(self.test), E), dtype=bool)
+        returns = run_episodes(self.family, self.test, oracle_policy(self.family, self.test, E), E, seed=0, success=success)
+        return returns, success
+
+    @functools.cached_property
+    def warm(self) -> dict:
+        return {q: load_datasets(self.run.data, self.family, self.test, q) for q in self.cfg.eval.warm_starts}
+
+
+def _check_snapshot(cfg: Config) -> None:
     if cfg.eval.snapshot and cfg.agent != "planner":
         raise ValueError(f"--eval.snapshot evaluates a plan generator kept during training; agent {cfg.agent!r} keeps no snapshots")
-    family = family_of(cfg)
-    test = family.test_tasks()
-    device = resolve_device(cfg.device)
-    E = cfg.eval.episodes_per_task
-    oracle_success = np.zeros((len(test), E), dtype=bool)
-    oracle = run_episodes(family, test, oracle_policy(family, test, E), E, seed=0, success=oracle_success)
-    method = method_name(cfg)
-    records, timings = [], []
-    warm = {q: load_datasets(run.data, family, test, q) for q in cfg.eval.warm_starts}
-    cache = EvaluationCache(run.root / "evaluations.json")
-    for seed in cfg.seeds:
-        agent = None
+
+
+def _seed_lock(run: RunDir, seed: int, tag: str) -> StageLock:
+    return StageLock(run.seed_dir(seed) / f"evaluate{'-' + tag if tag else ''}.lock", f"evaluation of seed {seed} of {run.root}")
+
+
+def _evaluate_one_seed(cfg: Config, run: RunDir, seed: int, tag: str, shared: _MetaTest, log, progress: bool) -> tuple[list[dict], list[dict]]:
+    """(records, timings) of one seed for each warm start: from the evaluation cache where the same
+    models and settings were evaluated before, else by meta-testing (and then cached)."""
+    with _seed_lock(run, seed, tag):
+        cache = EvaluationCache(run.root / "evaluations.json")  # read now: another process may have filled it
         keys = evaluation_keys(cfg, run, seed)
+        records, timings, agent = [], [], None
+        E = cfg.eval.episodes_per_task
         for q in cfg.eval.warm_starts:
-            key = keys[q]
-            if (kept := cache.get(key)) is not None:
+            if (kept := cache.get(keys[q])) is not None:
                 records.append(kept["record"])
                 timings.append(kept["timing"])
                 log(f"[evaluate] seed {seed} {q:>6}: kept from an earlier evaluation of the same models and settings")
                 continue
             if agent is None:
-                agent = load_agent(cfg, run, seed, device)
+                agent = load_agent(cfg, run, seed, resolve_device(cfg.device))
+            oracle, oracle_success = shared.oracle
             gen = seed_everything(10_000 + 1000 * seed + QUALITIES.index(q))
-            succ = np.zeros((len(test), E), dtype=bool)
-            rets, ms = meta_test(family, agent, warm[q], E, seed, gen, desc=f"eval seed {seed} {q}" if progress else None, success=succ)
-            extra = {"success_rate": float(succ.mean()), "oracle_success_rate": float(oracle_success.mean())} if family.reports_success else {}
+            succ = np.zeros((len(shared.test), E), dtype=bool)
+            rets, ms = meta_test(shared.family, agent, shared.warm[q], E, seed, gen, desc=f"eval seed {seed} {q}" if progress else None, success=succ)
+            extra = {"success_rate": float(succ.mean()), "oracle_success_rate": float(oracle_success.mean())} if shared.family.reports_success else {}
             if cfg.eval.snapshot:
                 extra["snapshot_step"] = cfg.eval.snapshot
-            rec = make_record(cfg.env, method, q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner), **extra)
+            rec = make_record(cfg.env, method_name(cfg), q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner), **extra)
             records.append(rec)
             timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms})
-            cache.put(key, rec, timings[-1])
+            cache.put(keys[q], rec, timings[-1])
             log(f"[evaluate] seed {seed} {q:>6}: {rec['mean_return']:.3f} +- {rec['std_return']:.3f} (oracle {rec['oracle_return']:.3f}), {ms:.1f} ms/step")
+    return records, timings
+
+
+def evaluate_seed(cfg: Config, run: RunDir, seed: int, tag: str = "", log=print, progress: bool = True) -> list[dict]:
+    """Meta-test one seed into the run's evaluation cache and write no results file, so that an
+    executor can evaluate the seeds of one run side by side (one job each); `evaluate` then
+    gathers them from the cache into results.json. Locked per (seed, tag)."""
+    _check_snapshot(cfg)
+    return _evaluate_one_seed(cfg, run, seed, tag, _MetaTest(cfg, run), log, progress)[0]
+
+
+@locked("evaluate")
+def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:
+    """Every seed's meta-test (cached ones kept) -> results[-tag].json, report and csv."""
+    _check_snapshot(cfg)
+    shared = _MetaTest(cfg, run)
+    records, timings = [], []
+    for seed in cfg.seeds:
+        recs, times = _evaluate_one_seed(cfg, run, seed, tag, shared, log, progress)
+        records += recs
+        timings += times
     # wall-clock numbers live apart from the results, so equal seeds give identical results.json
     atomic_write_text(run.timings(tag), json.dumps(timings, indent=2))
     write_report(cfg, run, records, tag)

@@ -6,8 +6,11 @@
                               base run copies the base's context model of seed s first, so its first stage
                               comes after the base's pretrain of seed s, not after the base's whole training
                               (the base's diffusion and an arm's run side by side on two workers)
-    evaluate  <run> [tag]     meta-test of every seed (tag: an eval-only arm of the base run); after
-                              every train <run> seed s
+    evaluate  <run> [tag] seed s   meta-test of seed s into the run's evaluation cache (tag: an eval-only
+                              arm of the base run); after seed s's last train job, so seeds are
+                              evaluated side by side as soon as each is trained
+    evaluate  <run> [tag]     gathers every seed's records from the cache into results[-tag].json; after
+                              every evaluate <run> [tag] seed s
 
 Every job calls the pipeline's own stages, which skip outputs that match the config, take the
 stage's lock, and resume from a stage's saved state, so a job that is run twice, or retried after
@@ -49,7 +52,7 @@ class Job:
         if self.kind == "train":
             return f"train {self.run} seed {self.seed}{' ' + self.stage if self.stage else ''}"
         if self.kind == "evaluate":
-            return f"evaluate {self.run}{' tag ' + self.tag if self.tag else ''}"
+            return f"evaluate {self.run}{' tag ' + self.tag if self.tag else ''}{'' if self.seed is None else f' seed {self.seed}'}"
         return f"{self.kind} {self.run}"
 
 
@@ -148,13 +151,19 @@ def run_jobs(cfg: Config, root: Path, reuse: Path | None = None, base: tuple[Con
             job = Job("train", train_cfg, root, seed=s, reuse=reuse, deps=after, stage=name)
             trains.append(job)
             after = (job.key,)
-    evaluate = Job("evaluate", cfg, root, tag=tag, deps=tuple(t.key for t in trains))
-    return [prepare, *trains, evaluate]
+    return [prepare, *trains, *evaluation_jobs(cfg, root, tag, {s: train_job_keys(train_cfg, root, s)[-1] for s in cfg.seeds})]
 
 
-def tagged_evaluation(cfg: Config, base: Path, tag: str) -> Job:
+def evaluation_jobs(cfg: Config, root: Path, tag: str, trained: dict[int, str]) -> list[Job]:
+    """One evaluate job per seed (after `trained[seed]`, the key of that seed's last train job),
+    then the one that gathers them into the results file."""
+    per_seed = [Job("evaluate", cfg, root, seed=s, tag=tag, deps=(trained[s],)) for s in cfg.seeds]
+    return [*per_seed, Job("evaluate", cfg, root, tag=tag, deps=tuple(j.key for j in per_seed))]
+
+
+def tagged_evaluation(cfg: Config, base: Path, tag: str) -> list[Job]:
     """An eval-only arm: the base run's models with other planner / evaluation settings."""
-    return Job("evaluate", cfg, base, tag=tag, deps=tuple(k for s in cfg.seeds for k in train_job_keys(cfg, base, s)))
+    return evaluation_jobs(cfg, base, tag, {s: train_job_keys(cfg, base, s)[-1] for s in cfg.seeds})
 
 
 def execute(job: Job, log=print, progress: bool = True) -> str:
@@ -178,6 +187,9 @@ def execute(job: Job, log=print, progress: bool = True) -> str:
             pipeline.train_stage(job.cfg, run, job.seed, job.stage, log=log, progress=progress)
         else:
             pipeline.train_seed(job.cfg, run, job.seed, log=log, progress=progress)
+    elif job.kind == "evaluate" and job.seed is not None:
+        if not have_results(run.results(job.tag)[0], replace(job.cfg, seeds=(job.seed,))):
+            pipeline.evaluate_seed(job.cfg, run, job.seed, tag=job.tag, log=log, progress=progress)
     elif job.kind == "evaluate":
         if not have_results(run.results(job.tag)[0], job.cfg):
             pipeline.evaluate(job.cfg, run, tag=job.tag, log=log, progress=progress)

@@ -48,8 +48,8 @@ def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[i
             paths[arm.column] = RunDir(base_root).results(base_tag)[0]
         elif eval_only(base, cfg):
             tag = f"{arm.slug}-{base_tag}" if base_tag else arm.slug
-            job = tagged_evaluation(cfg, base_root, tag)
-            jobs.setdefault(job.key, job)
+            for job in tagged_evaluation(cfg, base_root, tag):
+                jobs.setdefault(job.key, job)
             paths[arm.column] = RunDir(base_root).results(tag)[0]
         else:
             root = out / arm.run_name
