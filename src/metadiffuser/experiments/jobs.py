@@ -151,7 +151,8 @@ def run_jobs(cfg: Config, root: Path, reuse: Path | None = None, base: tuple[Con
             job = Job("train", train_cfg, root, seed=s, reuse=reuse, deps=after, stage=name)
             trains.append(job)
             after = (job.key,)
-    return [prepare, *trains, *evaluation_jobs(cfg, root, tag, {s: train_job_keys(train_cfg, root, s)[-1] for s in cfg.seeds})]
+    last_train = {t.seed: t.key for t in trains if t.seed is not None}  # stage order: each seed's last stage wins
+    return [prepare, *trains, *evaluation_jobs(cfg, root, tag, last_train)]
 
 
 def evaluation_jobs(cfg: Config, root: Path, tag: str, trained: dict[int, str]) -> list[Job]:
