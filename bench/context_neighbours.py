@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metadiffuser.data.storage import load_task_dataset
-from metadiffuser.loading import load_agent
-from metadiffuser.runs import RunDir, family_of, load_config
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.evaluation.rollout import infer_contexts
+from metadiffuser.loading import open_run
 
 
 def param_slice(text: str) -> slice:
@@ -29,10 +29,13 @@ def param_slice(text: str) -> slice:
     return slice(int(a) if a else None, int(b) if b else None)
 
 
-def contexts(agent, run: RunDir, family, tasks) -> np.ndarray:
-    """[n, z_dim]: each task's z from its expert data, with goal_probe.py's generator seed."""
-    data = [load_task_dataset(run.data, family, t, "expert") for t in tasks]
-    return agent.contexts(data, torch.Generator().manual_seed(1000)).detach().numpy()
+def contexts(model, norms, cfg, run, family, tasks) -> np.ndarray:
+    """[n, z_dim]: each task's z from its expert data, as `evaluate` infers it (the context model
+    alone, so a run with a pretrained context and no generator yet can be read), with goal_probe.py's
+    generator seed."""
+    data = load_datasets(run.data, family, tasks, "expert")
+    g = torch.Generator().manual_seed(1000)
+    return infer_contexts(model, data, norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, g).numpy()
 
 
 def main() -> None:
@@ -42,25 +45,27 @@ def main() -> None:
     ap.add_argument("--dims", default="", help="the task parameters to measure distance on, as a slice (e.g. --dims=-3:)")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    run = RunDir(args.run)
-    cfg = load_config(run)
-    family = family_of(cfg)
-    train, test = family.train_tasks(), family.test_tasks()
     dims = param_slice(args.dims)
-    p_train = np.array([np.asarray(t.params)[dims] for t in train])
-    p_test = np.array([np.asarray(t.params)[dims] for t in test])
     for seed in args.seeds:
-        agent = load_agent(cfg, run, seed, torch.device("cpu"))
-        z_train, z_test = (contexts(agent, run, family, tasks) for tasks in (train, test))
+        run, cfg, family, model, norms = open_run(args.run, seed)
+        train, test = family.train_tasks(), family.test_tasks()
+        p_train = np.array([np.asarray(t.params)[dims] for t in train])
+        p_test = np.array([np.asarray(t.params)[dims] for t in test])
+        z_train, z_test = (contexts(model, norms, cfg, run, family, tasks) for tasks in (train, test))
         dz = np.linalg.norm(z_test[:, None] - z_train[None], axis=-1)
         between = np.linalg.norm(z_train[:, None] - z_train[None], axis=-1)
         np.fill_diagonal(between, np.inf)
         print(f"seed {seed}: median distance between a training z and its nearest other training z {np.median(between.min(1)):.3f}")
+        via_z, best = [], []
         for i in range(len(test)):
             dp = np.linalg.norm(p_train - p_test[i], axis=1)
             j, k = int(dz[i].argmin()), int(dp.argmin())
+            via_z.append(dp[j])
+            best.append(dp[k])
             print(f"  test {i}: nearest z = train {j:2d} (z distance {dz[i, j]:.3f}, parameter distance {dp[j]:.3f}); "
                   f"nearest parameters = train {k:2d} (parameter distance {dp[k]:.3f}, z distance {dz[i, k]:.3f})")
+        print(f"  parameter distance to the nearest-z training task: mean {np.mean(via_z):.3f}, max {np.max(via_z):.3f} "
+              f"(to the nearest training task: mean {np.mean(best):.3f})")
 
 
 if __name__ == "__main__":
