@@ -29,11 +29,10 @@ def param_slice(text: str) -> slice:
     return slice(int(a) if a else None, int(b) if b else None)
 
 
-def contexts(model, norms, cfg, run, family, tasks) -> np.ndarray:
-    """[n, z_dim]: each task's z from its expert data, as `evaluate` infers it (the context model
-    alone, so a run with a pretrained context and no generator yet can be read), with goal_probe.py's
+def contexts(model, norms, cfg, family, data) -> np.ndarray:
+    """[n, z_dim]: each dataset's z, as `evaluate` infers a test task's (the context model alone,
+    so a run with a pretrained context and no generator yet can be read), with goal_probe.py's
     generator seed."""
-    data = load_datasets(run.data, family, tasks, "expert")
     g = torch.Generator().manual_seed(1000)
     return infer_contexts(model, data, norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, g).numpy()
 
@@ -51,7 +50,7 @@ def main() -> None:
         train, test = family.train_tasks(), family.test_tasks()
         p_train = np.array([np.asarray(t.params)[dims] for t in train])
         p_test = np.array([np.asarray(t.params)[dims] for t in test])
-        z_train, z_test = (contexts(model, norms, cfg, run, family, tasks) for tasks in (train, test))
+        z_train, z_test = (contexts(model, norms, cfg, family, load_datasets(run.data, family, tasks, "expert")) for tasks in (train, test))
         dz = np.linalg.norm(z_test[:, None] - z_train[None], axis=-1)
         between = np.linalg.norm(z_train[:, None] - z_train[None], axis=-1)
         np.fill_diagonal(between, np.inf)

@@ -5,7 +5,10 @@ one task's expert data (its own by default, or a training task's: an in-distribu
 solver given as ddpm | ddim[:steps[:eta]], and prints the returns and Meta-World successes. It
 separates "the context is wrong" (own z fails, a training z works) from "the model cannot do the
 task" (fails on a training task with its own z) and a solver's share (DDPM works, DDIM does not).
+With --obs-from train:J --obs-dims 4:7 22:25 the z-giving data have those observation dimensions
+overwritten by task J's (bench/context_counterfactual.py: does z key on them?).
 Usage: python bench/goal_probe.py RUN_DIR --seed 1 --task train:0 --solver ddim:10:0 [--episodes 2] [--z train:3]
+       [--obs-from train:19 --obs-dims 4:7 22:25]
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from context_counterfactual import overwrite
+from context_neighbours import param_slice
 
 from metadiffuser.data.storage import load_task_dataset
 from metadiffuser.evaluation.rollout import run_episodes
@@ -42,6 +47,8 @@ def main() -> None:
     ap.add_argument("--z", default="", help="the task whose expert data give z (default: --task)")
     ap.add_argument("--solver", default="ddpm", help="ddpm | ddim[:steps[:eta]]")
     ap.add_argument("--episodes", type=int, default=2)
+    ap.add_argument("--obs-from", default="", help="train:J or test:J: overwrite --obs-dims of the z data with this task's")
+    ap.add_argument("--obs-dims", nargs="*", default=[], help="observation slices for --obs-from (e.g. 4:7 22:25)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     run = RunDir(args.run)
@@ -53,14 +60,19 @@ def main() -> None:
     family = family_of(cfg)
     (task, idx), (ztask, _) = pick(family, args.task), pick(family, args.z or args.task)
     agent = load_agent(cfg, run, args.seed, torch.device("cpu"))
-    z = agent.contexts([load_task_dataset(run.data, family, ztask, "expert")], torch.Generator().manual_seed(1000))
+    data = load_task_dataset(run.data, family, ztask, "expert")
+    if args.obs_from:
+        data = overwrite(data, [param_slice(d) for d in args.obs_dims], load_task_dataset(run.data, family, pick(family, args.obs_from)[0], "expert"))
+    z = agent.contexts([data], torch.Generator().manual_seed(1000))
     E = args.episodes
     policy = ReplanningPolicy(agent.planner, z.repeat_interleave(E, dim=0), seed_everything(12345 + args.seed))
     success = np.zeros((1, E), dtype=bool)
     t = time.time()
     env_seed = 1000 * args.seed + idx * cfg.eval.episodes_per_task  # evaluate's seeds for a test task's episodes (as context_swap.py)
     rets = run_episodes(family, [task], policy, E, seed=env_seed, success=success)[0]
-    print(f"seed {args.seed} {args.task} z={args.z or 'own'} {args.solver}: returns {' '.join(f'{r:.1f}' for r in rets)}, success {success[0].tolist()} ({time.time() - t:.0f} s)")
+    swapped = f" obs {' '.join(args.obs_dims)} from {args.obs_from}" if args.obs_from else ""
+    returns = " ".join(f"{r:.1f}" for r in rets)
+    print(f"seed {args.seed} {args.task} z={args.z or 'own'}{swapped} {args.solver}: returns {returns}, success {success[0].tolist()} ({time.time() - t:.0f} s)")
 
 
 if __name__ == "__main__":
