@@ -2,10 +2,13 @@
 
 import json
 
+import pytest
 import torch
 
 from metadiffuser.cli import main
+from metadiffuser.context.models import ContextModel
 from metadiffuser.evaluation.report import RECORD_KEYS
+from metadiffuser.presets import make_config
 
 
 def test_quick_pipeline_end_to_end(tmp_path, capsys):
@@ -166,3 +169,31 @@ def test_snapshots_of_the_generator_are_kept_and_evaluated(tmp_path, capsys):
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "step30", "--eval.snapshot", "30"]) == 2
     err = capsys.readouterr().err
     assert "no plan-generator snapshot at step 30" in err and "20, 40, 60" in err
+
+
+def test_hidden_observation_dims_are_invisible_to_the_stored_encoder(tmp_path):
+    """--context.hidden-obs: the encoder of a trained run, as loaded for evaluation, ignores those
+    observation dims in s and s' and sees every other column; the default keeps older runs' hashes."""
+    from metadiffuser.loading import load_context
+    from metadiffuser.runs import RunDir, load_config
+
+    out = tmp_path / "hidden"
+    for stage in ("collect", "pretrain"):
+        assert main([stage, "--preset", "quick", "--out", str(out), "--quiet", "--context.hidden-obs", "1"]) == 0
+    run = RunDir(out)
+    cfg = load_config(run)
+    model, _ = load_context(cfg, run, 0, torch.device("cpu"))
+    obs, act = model.obs_dim, model.act_dim
+    hidden = {1, obs + act + 1 + 1}  # s[1] and s'[1] of the rows (s, a, r, s')
+    g = torch.Generator().manual_seed(0)
+    w = torch.randn(2, 3, model.h, 2 * obs + act + 1, generator=g)
+    with torch.no_grad():
+        z = model.encode(w)
+        for col in range(w.shape[-1]):
+            moved = w.clone()
+            moved[..., col] += 3.0
+            assert torch.allclose(model.encode(moved), z) == (col in hidden), col
+    assert "hidden_obs" not in make_config("point-robot", "quick").section("context")
+    assert cfg.section("context")["hidden_obs"] == (1,)
+    with pytest.raises(ValueError, match=r"hidden_obs \[7\]"):
+        ContextModel(obs, act, 2, hidden_obs=(7,))

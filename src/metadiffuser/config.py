@@ -23,7 +23,10 @@ RUNTIME_KEYS = ("seeds", "threads", "workers", "device", "save_every", "snapshot
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
 LATE_FIELDS: dict[str, dict] = {
     "data": {"experts_dir": ""},
-    "context": {"encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1, "reward_arch": "mlp"},
+    "context": {
+        "encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1,
+        "reward_arch": "mlp", "hidden_obs": (),
+    },
     "diffusion": {"generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1},
 }
 
@@ -67,6 +70,10 @@ class ContextConfig:
     focal_beta: float = 1.0
     focal_power: float = 2.0
     focal_eps: float = 0.1
+    # observation dimensions the encoder E does not see (zeroed in s and s' of its windows; R and P still
+    # see them): a task-varying observation that does not define the task, e.g. Meta-World reach's
+    # resting puck (4 5 6 22 23 24), otherwise lets E name training tasks by it (docs/results.md)
+    hidden_obs: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)

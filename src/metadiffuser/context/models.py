@@ -57,8 +57,21 @@ class DynamicsModel(nn.Module):
         return s + self.net(torch.cat([s, a, z], dim=-1))
 
 
+def hidden_window_columns(hidden_obs: tuple[int, ...], obs_dim: int, act_dim: int) -> torch.Tensor:
+    """The columns of a window row (s, a, r, s') that hold the observation dimensions `hidden_obs`,
+    in s and in s'. Hiding a task-varying observation that does not define the task (Meta-World
+    reach's resting puck) keeps E from naming training tasks by it (docs/results.md, reach)."""
+    bad = [d for d in hidden_obs if not 0 <= d < obs_dim]
+    if bad:
+        raise ValueError(f"context.hidden_obs {bad} outside the {obs_dim} observation dimensions")
+    cols = sorted({*hidden_obs, *(obs_dim + act_dim + 1 + d for d in hidden_obs)})
+    return torch.tensor(cols, dtype=torch.long)
+
+
 class ContextModel(nn.Module):
     """E, R and P trained together; R and P later serve as the dual guide's classifiers."""
+
+    hidden_columns: torch.Tensor
 
     def __init__(
         self,
@@ -69,16 +82,22 @@ class ContextModel(nn.Module):
         enc_hidden: int = 128,
         model_hidden: int = 256,
         encoder: Callable[[int, int, int, int], nn.Module] | None = None,
+        hidden_obs: tuple[int, ...] = (),
     ):
         """`encoder(row_dim, h, z_dim, hidden)` builds E (default: the paper's ContextEncoder; the
-        method registry passes e.g. CORRO's); it maps windows [B, N, h, row_dim] to z [B, z_dim]."""
+        method registry passes e.g. CORRO's); it maps windows [B, N, h, row_dim] to z [B, z_dim].
+        `hidden_obs`: observation dimensions E does not see (config `context.hidden_obs`)."""
         super().__init__()
         self.obs_dim, self.act_dim, self.h, self.z_dim = obs_dim, act_dim, h, z_dim
         self.encoder = (encoder or ContextEncoder)(2 * obs_dim + act_dim + 1, h, z_dim, enc_hidden)
         self.reward = RewardModel(obs_dim, act_dim, z_dim, model_hidden)
         self.dynamics = DynamicsModel(obs_dim, act_dim, z_dim, model_hidden)
+        # not persistent: checkpoints stay as they were; the config rebuilds it
+        self.register_buffer("hidden_columns", hidden_window_columns(hidden_obs, obs_dim, act_dim), persistent=False)
 
     def encode(self, windows: torch.Tensor) -> torch.Tensor:
+        if len(self.hidden_columns):
+            windows = windows.index_fill(-1, self.hidden_columns, 0.0)  # 0 = the data mean in normalised units
         return self.encoder(windows)
 
     def losses(self, windows: torch.Tensor, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s_next: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -39,8 +39,10 @@ def pretrain_context(
     if objective not in ("joint", "contrastive", "metric"):
         raise ValueError(f"unknown context objective {objective!r}; choose joint, contrastive or metric")
     contrastive = objective == "contrastive"
+    if contrastive and cfg.hidden_obs:
+        raise ValueError("context.hidden_obs is not supported with CORRO's contrastive encoder (it embeds raw transitions)")
     generator, device = rt.generator, rt.device
-    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, encoder).to(device)
+    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, encoder, cfg.hidden_obs).to(device)
     modules: dict = {"model": model}
     corro: CorroEncoder | None = None  # the encoder, when it learns contrastively
     if contrastive:
