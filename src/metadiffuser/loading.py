@@ -39,8 +39,7 @@ def load_context(cfg: Config, run: RunDir, seed: int, device: torch.device, name
     from metadiffuser.methods.registry import encoder_of
 
     tensors, meta = load_stage_checkpoint(cfg, run.ckpt(seed, name), "context", CONTEXT_SECTIONS)
-    c = cfg.context
-    model = ContextModel(meta["obs_dim"], meta["act_dim"], c.h, c.z_dim, c.enc_hidden, c.model_hidden, encoder_of(cfg).build, c.hidden_obs)
+    model = ContextModel.from_config(cfg.context, meta["obs_dim"], meta["act_dim"], encoder_of(cfg).build)
     load_module(model, tensors, "model")
     return model.to(device).eval(), TrajectoryNormalizers.from_state_dict(tensors)
 

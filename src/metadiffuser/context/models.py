@@ -10,11 +10,15 @@ change of the normalised state.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
 from metadiffuser.nn.mlp import MLP
+
+if TYPE_CHECKING:
+    from metadiffuser.config import ContextConfig
 
 
 class ContextEncoder(nn.Module):
@@ -94,6 +98,11 @@ class ContextModel(nn.Module):
         self.dynamics = DynamicsModel(obs_dim, act_dim, z_dim, model_hidden)
         # not persistent: checkpoints stay as they were; the config rebuilds it
         self.register_buffer("hidden_columns", hidden_window_columns(hidden_obs, obs_dim, act_dim), persistent=False)
+
+    @classmethod
+    def from_config(cls, c: ContextConfig, obs_dim: int, act_dim: int, encoder: Callable[[int, int, int, int], nn.Module] | None = None) -> ContextModel:
+        """The model a ContextConfig `c` describes: the one place pretraining and loading build it."""
+        return cls(obs_dim, act_dim, c.h, c.z_dim, c.enc_hidden, c.model_hidden, encoder, c.hidden_obs)
 
     def encode(self, windows: torch.Tensor) -> torch.Tensor:
         if len(self.hidden_columns):

@@ -42,7 +42,7 @@ def pretrain_context(
     if contrastive and cfg.hidden_obs:
         raise ValueError("context.hidden_obs is not supported with CORRO's contrastive encoder (it embeds raw transitions)")
     generator, device = rt.generator, rt.device
-    model = ContextModel(obs_dim, act_dim, cfg.h, cfg.z_dim, cfg.enc_hidden, cfg.model_hidden, encoder, cfg.hidden_obs).to(device)
+    model = ContextModel.from_config(cfg, obs_dim, act_dim, encoder).to(device)
     modules: dict = {"model": model}
     corro: CorroEncoder | None = None  # the encoder, when it learns contrastively
     if contrastive:
