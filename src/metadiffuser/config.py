@@ -27,7 +27,10 @@ LATE_FIELDS: dict[str, dict] = {
         "encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1,
         "reward_arch": "mlp", "hidden_obs": (),
     },
-    "diffusion": {"generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1},
+    "diffusion": {
+        "generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1,
+        "lr_schedule": "constant", "warmup_steps": 0, "lr_final": 0.1, "loss_weighting": "uniform", "snr_gamma": 5.0,
+    },
 }
 
 
@@ -89,6 +92,15 @@ class DiffusionConfig:
     batch_size: int = 128
     steps: int = 12000
     lr: float = 1e-3
+    # the learning rate over the run: constant, or a linear warm-up over `warmup_steps` then a cosine
+    # decay to `lr_final` x lr at the last step (short runs end on small steps instead of mid-noise)
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    warmup_steps: int = 0
+    lr_final: float = 0.1
+    # weight of each diffusion step k in the loss: uniform (Diffuser's), or min-SNR-gamma (Hang et al.
+    # 2023: min(SNR_k, gamma), so the near-clean steps stop dominating), normalised to at most 1
+    loss_weighting: Literal["uniform", "min_snr"] = "uniform"
+    snr_gamma: float = 5.0
     ema_decay: float = 0.995
     ema_every: int = 10
     ema_start: int = 500

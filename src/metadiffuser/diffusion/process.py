@@ -61,6 +61,24 @@ class GaussianDiffusion:
         ab = self._at(self.alpha_bar, k, xk)
         return (xk - ab.sqrt() * x0) / (1 - ab).sqrt()
 
+    def snr(self) -> torch.Tensor:
+        """[K] signal-to-noise ratio alpha_bar / (1 - alpha_bar) of each step."""
+        return self.alpha_bar / (1 - self.alpha_bar)
+
+    def step_weights(self, weighting: str, gamma: float = 5.0) -> torch.Tensor:
+        """[K] loss weight of each step k for this parameterisation, at most 1. min_snr: the weight that
+        makes the loss min(SNR_k, gamma) x ||eps - eps_hat||^2 / SNR_k in epsilon terms (Hang et al. 2023),
+        i.e. min(SNR_k, gamma) / gamma on an x0 target and min(SNR_k, gamma) / SNR_k on an eps target."""
+        if weighting == "uniform":
+            return torch.ones(self.K)
+        if weighting != "min_snr":
+            raise ValueError(f"unknown loss weighting {weighting!r}; choose 'uniform' or 'min_snr'")
+        if gamma <= 0:
+            raise ValueError(f"min-SNR gamma must be > 0, got {gamma}")
+        snr = self.snr().double()
+        capped = snr.clamp(max=gamma)
+        return (capped / snr if self.predict_epsilon else capped / gamma).float()
+
     def split(self, out: torch.Tensor, xk: torch.Tensor, k: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(x0_hat, eps_hat) from a model output of either parameterisation."""
         if self.predict_epsilon:
@@ -76,8 +94,10 @@ class GaussianDiffusion:
         mask: torch.Tensor,
         weights: torch.Tensor,
         generator: torch.Generator | None = None,
+        step_weights: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Weighted L2 between the model output and its target (x0 or eps), pinned entries excluded."""
+        """Weighted L2 between the model output and its target (x0 or eps), pinned entries excluded;
+        `step_weights` [K] (from `step_weights`) scales each sample by the weight of its drawn k."""
         B = x0.shape[0]
         k = torch.randint(0, self.K, (B,), device=x0.device, generator=generator)
         noise = torch.randn(x0.shape, device=x0.device, generator=generator)
@@ -85,4 +105,7 @@ class GaussianDiffusion:
         out = model(xk, k, z, keep)
         target = noise if self.predict_epsilon else x0
         w = (weights * (1 - mask)).expand_as(x0)
-        return ((out - target).pow(2) * w).sum() / w.sum()
+        err = (out - target).pow(2) * w
+        if step_weights is not None:
+            err = err * self._at(step_weights, k, x0)
+        return err.sum() / w.sum()

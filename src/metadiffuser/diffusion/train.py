@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 
@@ -48,6 +49,23 @@ def loss_weights(horizon: int, obs_dim: int, act_dim: int, action_weight: float)
     return w
 
 
+def learning_rate(cfg: DiffusionConfig, step: int) -> float:
+    """The learning rate of training step `step` (0-based): `cfg.lr` throughout, or with the cosine
+    schedule a linear warm-up to it over `warmup_steps`, then a cosine decay to `lr_final` x lr at the
+    last step. A function of the step alone, so a resumed run follows the same schedule."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    if cfg.lr_schedule != "cosine":
+        raise ValueError(f"unknown learning-rate schedule {cfg.lr_schedule!r}; choose 'constant' or 'cosine'")
+    if cfg.warmup_steps < 0 or not 0.0 <= cfg.lr_final <= 1.0:
+        raise ValueError(f"cosine schedule needs warmup_steps >= 0 and 0 <= lr_final <= 1, got {cfg.warmup_steps}, {cfg.lr_final}")
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    span = max(cfg.steps - 1 - cfg.warmup_steps, 1)
+    progress = min((step - cfg.warmup_steps) / span, 1.0)
+    return cfg.lr * (cfg.lr_final + (1 - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
 def build_unet(cfg: DiffusionConfig, obs_dim: int, act_dim: int, z_dim: int) -> TemporalUnet:
     return TemporalUnet(cfg.horizon, obs_dim + act_dim, z_dim, dim=cfg.dim, dim_mults=tuple(cfg.dim_mults))
 
@@ -74,6 +92,8 @@ def train_diffusion(
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     mask = first_state_mask(cfg.horizon, obs_dim, act_dim).to(device)
     weights = loss_weights(cfg.horizon, obs_dim, act_dim, cfg.action_weight).to(device)
+    k_weights = None if cfg.loss_weighting == "uniform" else diffusion.step_weights(cfg.loss_weighting, cfg.snr_gamma).to(device)
+    learning_rate(cfg, 0)  # a bad schedule fails before training starts
     z_bank = z_bank.to(device)
     state = rt.state({"model": model, "ema": ema.model}, {"opt": opt})
 
@@ -82,7 +102,10 @@ def train_diffusion(
         x0 = plans.sample(tasks, 1, generator)[:, 0].to(device)
         z = z_bank[tasks.to(device), torch.randint(0, n_bank, (cfg.batch_size,), generator=generator).to(device)]
         keep = (torch.rand(cfg.batch_size, generator=generator) >= cfg.beta).float().to(device)
-        loss = diffusion.loss(model, x0, z, keep, mask, weights, generator=None)
+        loss = diffusion.loss(model, x0, z, keep, mask, weights, generator=None, step_weights=k_weights)
+        if cfg.lr_schedule != "constant":
+            for group in opt.param_groups:
+                group["lr"] = learning_rate(cfg, step)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -91,7 +114,7 @@ def train_diffusion(
                 ema.copy_from(model)
             else:
                 ema.update(model)
-        return {"loss": loss.detach()}
+        return {"loss": loss.detach()} if cfg.lr_schedule == "constant" else {"loss": loss.detach(), "lr": torch.tensor(opt.param_groups[0]["lr"])}
 
     rt.loop("train diffusion", cfg.steps, step_fn, state, "diffusion")
     return ema.model, diffusion

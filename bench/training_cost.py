@@ -1,0 +1,134 @@
+"""Return against training core-seconds for several training recipes of one family.
+
+Each recipe is a run directory trained with `--snapshot-every N` (same data and context model as the
+others: copy `data/` and `seed_<s>/context.*` from one run, then `metadiffuser train` with the recipe's
+flags). Every kept snapshot is evaluated (through `return_vs_steps.py`'s tagged evaluations, so finished
+ones are read back) and placed at the diffusion stage's training core-seconds when it was kept:
+`train_seconds` of the snapshot's metadata x the run's torch threads. Writes OUT.csv (recipe, seed, step,
+train_core_seconds, return, ...), OUT.md (the table, each recipe's settings that differ from the first
+recipe's, the code revision) and OUT.png (mean return over seeds against core-seconds, one curve per recipe):
+
+    python bench/training_cost.py --recipe preset=runs/tc/cheetah-vel/preset --recipe cos10k=runs/tc/cheetah-vel/cos10k \\
+        --seeds 0 --label ddim10 --out docs/results/training-cost-cheetah-vel -- --threads 1 --planner.solver ddim --planner.sample-steps 10
+
+Core-seconds are wall seconds of a one-thread stage; on a machine shared with other jobs they include
+the slowdown those cause, so compare recipes trained side by side under the same load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from return_vs_steps import evaluate_snapshot  # noqa: E402
+
+from metadiffuser.checkpoint import atomic_write_text, read_meta  # noqa: E402
+from metadiffuser.evaluation.report import fraction_of_oracle  # noqa: E402
+from metadiffuser.provenance import code_revision  # noqa: E402
+from metadiffuser.runs import RunDir, load_config  # noqa: E402
+
+COLUMNS = ("recipe", "seed", "step", "train_core_seconds", "return", "std", "oracle", "fraction_of_oracle", "warm_start")
+
+
+def core_seconds(run: RunDir, seed: int, step: int) -> float:
+    """Training core-seconds of the diffusion stage when the step-`step` snapshot was kept."""
+    threads = load_config(run).threads or os.cpu_count() or 1
+    return float(read_meta(run.snapshot(seed, "diffusion", step))["train_seconds"]) * threads
+
+
+def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label: str, extra: list[str]) -> list[dict]:
+    rows = []
+    for seed in seeds:
+        steps = run.snapshots(seed, "diffusion")
+        if not steps:
+            raise SystemExit(f"recipe {name}: no snapshots for seed {seed} in {run.root}; train it with --snapshot-every N")
+        for step in steps:
+            records, _ = evaluate_snapshot(run.root, seed, step, warm, label, extra)
+            secs = core_seconds(run, seed, step)
+            for r in records:
+                frac = fraction_of_oracle(r["mean_return"], r["oracle_return"])
+                rows.append({"recipe": name, "seed": seed, "step": step, "train_core_seconds": round(secs, 1), "return": round(r["mean_return"], 3),
+                             "std": round(r["std_return"], 3), "oracle": round(r["oracle_return"], 3), "fraction_of_oracle": round(frac, 4), "warm_start": r["warm_start"]})
+            print(f"{name} seed {seed} step {step}: {rows[-1]['return']} at {secs:.0f} core-s", file=sys.stderr, flush=True)
+    return rows
+
+
+def settings_diff(base: dict, other: dict) -> str:
+    """The diffusion settings in which `other` differs from `base`, as flags."""
+    changed = [f"--diffusion.{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in other.items() if base.get(k) != v]
+    return " ".join(changed) or "(the first recipe)"
+
+
+def plot(rows: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for name in dict.fromkeys(r["recipe"] for r in rows):
+        mine = [r for r in rows if r["recipe"] == name]
+        steps = sorted({r["step"] for r in mine})
+        x = [np.mean([r["train_core_seconds"] for r in mine if r["step"] == s]) / 3600 for s in steps]
+        y = [np.mean([r["return"] for r in mine if r["step"] == s]) for s in steps]
+        ax.plot(x, y, marker="o", label=name)
+    ax.axhline(rows[0]["oracle"], color="k", ls="--", lw=1, label="our Oracle")
+    ax.set_xlabel("diffusion training core-hours")
+    ax.set_ylabel("mean test return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--recipe", action="append", required=True, metavar="NAME=RUN", help="a recipe's name and run directory (repeat)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--warm-starts", nargs="+", default=["expert"])
+    ap.add_argument("--label", default="", help="tags the evaluations made with the planner flags after --")
+    ap.add_argument("--out", type=Path, required=True, help="writes OUT.csv, OUT.md, OUT.png")
+    argv = sys.argv[1:]
+    cut = argv.index("--") if "--" in argv else len(argv)
+    args = ap.parse_args(argv[:cut])
+    extra = argv[cut + 1 :]
+    if extra and not args.label:
+        ap.error("planner flags after -- need --label, so their results do not mix with the defaults'")
+    recipes = []
+    for item in args.recipe:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not Path(path, "config.json").exists():
+            ap.error(f"--recipe {item!r}: give NAME=RUN with a run directory (config.json) after the =")
+        recipes.append((name, RunDir(Path(path))))
+    rows = [row for name, run in recipes for row in recipe_rows(name, run, args.seeds, args.warm_starts, args.label, extra)]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out.with_suffix(".csv"), "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    cfgs = {name: load_config(run) for name, run in recipes}
+    base = cfgs[recipes[0][0]].section("diffusion")
+    env = cfgs[recipes[0][0]].env
+    lines = [f"# Return against diffusion training core-seconds: {env}", "",
+             f"Seeds {', '.join(map(str, args.seeds))}; warm start {', '.join(args.warm_starts)}; evaluation flags: `{' '.join(extra) or '(the run config)'}`.",
+             f"Plot: `{args.out.with_suffix('.png').name}`. Command: `python bench/training_cost.py {' '.join(argv)}`", "",
+             "| recipe | settings (against the first recipe) | config hash (diffusion) |", "|---|---|---|"]
+    lines += [f"| {name} | `{settings_diff(base, cfgs[name].section('diffusion'))}` | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name, _ in recipes]
+    lines += ["", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(str(r[c]) for c in COLUMNS) + " |" for r in rows]
+    lines += ["", f"Code {code_revision()}."]
+    atomic_write_text(args.out.with_suffix(".md"), "\n".join(lines) + "\n")
+    plot(rows, args.out.with_suffix(".png"), f"{env}: return against training cost")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

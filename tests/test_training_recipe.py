@@ -1,0 +1,86 @@
+"""The diffusion trainer's recipe knobs against closed forms: learning-rate schedule, min-SNR weights."""
+
+import math
+from dataclasses import replace
+
+import pytest
+import torch
+
+from metadiffuser.config import DiffusionConfig, with_overrides
+from metadiffuser.diffusion.process import GaussianDiffusion
+from metadiffuser.diffusion.train import learning_rate
+from metadiffuser.presets import make_config
+
+
+def test_constant_schedule_is_the_configured_rate():
+    cfg = DiffusionConfig(lr=3e-4, steps=100)
+    assert [learning_rate(cfg, s) for s in (0, 50, 99)] == [3e-4] * 3
+
+
+def test_cosine_schedule_warms_up_linearly_then_decays_to_its_final_fraction():
+    cfg = DiffusionConfig(lr=1e-3, steps=1001, lr_schedule="cosine", warmup_steps=100, lr_final=0.1)
+    assert learning_rate(cfg, 0) == pytest.approx(1e-5)
+    assert learning_rate(cfg, 49) == pytest.approx(5e-4)
+    assert learning_rate(cfg, 100) == pytest.approx(1e-3)  # the peak, at the end of the warm-up
+    mid = 100 + (1000 - 100) // 2
+    assert learning_rate(cfg, mid) == pytest.approx(1e-3 * (0.1 + 0.9 * 0.5))  # cos(pi/2) = 0: halfway
+    assert learning_rate(cfg, 1000) == pytest.approx(1e-4)  # the last step: lr_final x lr
+    decay = [learning_rate(cfg, s) for s in range(100, 1001)]
+    assert all(a >= b for a, b in zip(decay, decay[1:]))
+    q = 100 + 225
+    expected = 1e-3 * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 225 / 900)))
+    assert learning_rate(cfg, q) == pytest.approx(expected)
+
+
+def test_bad_schedule_settings_are_refused_with_their_names():
+    with pytest.raises(ValueError, match="lr_final"):
+        learning_rate(DiffusionConfig(lr_schedule="cosine", lr_final=1.5), 0)
+    with pytest.raises(ValueError, match="learning-rate schedule"):
+        learning_rate(replace(DiffusionConfig(), lr_schedule="step"), 0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("predict_epsilon", [False, True])
+def test_min_snr_weights_match_their_closed_form(predict_epsilon):
+    d = GaussianDiffusion(20, "cosine", predict_epsilon)
+    ab = torch.cumprod(1 - d.betas.double(), 0)
+    snr = ab / (1 - ab)
+    w = d.step_weights("min_snr", 5.0).double()
+    expected = snr.clamp(max=5.0) / (snr if predict_epsilon else 5.0)
+    assert torch.allclose(w, expected, rtol=1e-3)
+    assert w.max() <= 1 + 1e-6 and w.min() > 0
+    # in epsilon terms both parameterisations weight step k by min(SNR_k, gamma) / SNR_k ...
+    eps_terms = w if predict_epsilon else w / snr  # ||x0 - x0_hat||^2 = ||eps - eps_hat||^2 / SNR
+    assert torch.allclose(eps_terms / eps_terms.max(), (snr.clamp(max=5.0) / snr) / (snr.clamp(max=5.0) / snr).max(), rtol=1e-3)
+    assert torch.equal(d.step_weights("uniform"), torch.ones(20))
+    with pytest.raises(ValueError, match="loss weighting"):
+        d.step_weights("p2")
+
+
+def test_step_weights_scale_each_sample_by_its_drawn_step():
+    d = GaussianDiffusion(10)
+    x0 = torch.randn(64, 4, 3)
+    mask = torch.zeros(4, 3)
+    weights = torch.ones(4, 3)
+
+    def model(xk, k, z, keep):
+        return torch.zeros_like(xk)
+
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    base = d.loss(model, x0, None, None, mask, weights, generator=g())
+    same = d.loss(model, x0, None, None, mask, weights, generator=g(), step_weights=torch.ones(10))
+    half = d.loss(model, x0, None, None, mask, weights, generator=g(), step_weights=torch.full((10,), 0.5))
+    assert same.item() == pytest.approx(base.item()) and half.item() == pytest.approx(0.5 * base.item())
+    only_k0 = torch.zeros(10)
+    only_k0[0] = 1.0
+    k = torch.randint(0, 10, (64,), generator=g())  # the loss's own first draw
+    picked = d.loss(model, x0, None, None, mask, weights, generator=g(), step_weights=only_k0)
+    assert picked.item() == pytest.approx((x0[k == 0].pow(2).sum() / (64 * 12)).item())
+
+
+def test_recipe_fields_at_their_neutral_values_leave_old_hashes_alone():
+    cfg = make_config("cheetah-vel", "cpu")
+    same = with_overrides(cfg, {"diffusion.lr_schedule": "constant", "diffusion.loss_weighting": "uniform"})
+    assert same.section_hash("diffusion") == cfg.section_hash("diffusion")
+    assert "lr_schedule" not in cfg.section("diffusion")
+    other = with_overrides(cfg, {"diffusion.lr_schedule": "cosine"})
+    assert other.section_hash("diffusion") != cfg.section_hash("diffusion")
