@@ -3,6 +3,7 @@
     metadiffuser run [--env point-robot] [--preset cpu] [--out DIR] [--force] [--reuse RUN] [CONFIG FLAGS]
     metadiffuser collect|pretrain|train|evaluate --out DIR [CONFIG FLAGS]
     metadiffuser report RUN_DIR [RUN_DIR ...] [--tag TAG]
+    metadiffuser report --summary docs/results   (the headline table, from the published tables)
     metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--out DIR] [--executor local|ray] [CONFIG FLAGS]
         NAME: main warm-start generative dual-guide context-drop diffusion-steps guidance-weight history train-data
     metadiffuser bench --out DIR [--settings ddpm ddim:10 dpm++2m:5 ddim:10:warm0.3 ...] [--tag T]
@@ -109,11 +110,22 @@ def stage_main(stage: str, argv: list[str]) -> int:
 def report_main(argv: list[str]) -> int:
     from metadiffuser.evaluation.report import markdown_table, read_results, summarize, summary_columns
 
-    p = argparse.ArgumentParser(prog="metadiffuser report", description="Summarise results.json files of one or more runs")
-    p.add_argument("runs", nargs="+", type=Path)
+    p = argparse.ArgumentParser(prog="metadiffuser report", description="Summarise results.json files of one or more runs, or (--summary) the published tables")
+    p.add_argument("runs", nargs="*", type=Path)
     p.add_argument("--tag", default="")
     p.add_argument("--by", default="env,method,warm_start", help="comma-separated record keys to group by")
+    p.add_argument(
+        "--summary", type=Path, default=None, metavar="DIR",
+        help="the headline table from the published tables in DIR (e.g. docs/results): printed, and written to DIR/summary.md|.csv|.png",
+    )
     args = p.parse_args(argv)
+    if args.summary is not None:
+        from metadiffuser.experiments.summary import write_summary
+
+        print(write_summary(args.summary))
+        return 0
+    if not args.runs:
+        p.error("give one or more run directories (or --summary DIR)")
     records = []
     for r in args.runs:
         path = r if r.suffix == ".json" else RunDir(r).results(args.tag)[0]
@@ -126,28 +138,20 @@ def report_main(argv: list[str]) -> int:
     return 0
 
 
-def experiment_main(argv: list[str]) -> int:
-    from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment, select_arms
-    from metadiffuser.experiments.jobs import RayExecutor
-    from metadiffuser.experiments.runner import publish_tables, run_experiment
-    from metadiffuser.runtime import set_threads
-
-    usage = (
-        "usage: metadiffuser experiment NAME --env E [--preset P] [--seeds 0 1 2] [--arm-seeds 0] [--arms COLUMN ...] [--out DIR] [--publish DIR] [CONFIG FLAGS]\n"
-        f"NAME: {' '.join(EXPERIMENTS)}"
+def experiment_parser(prog: str, experiments: dict) -> argparse.ArgumentParser:
+    """The flags of `metadiffuser experiment` itself (the config flags come after them)."""
+    pre = argparse.ArgumentParser(
+        prog=prog,
+        add_help=False,
+        usage=f"{prog} --env E [--preset P] [--seeds 0 1 2] [--arm-seeds 0] [--arms COLUMN ...] [--out DIR] [--publish DIR] [--executor local|ray] [CONFIG FLAGS]",
+        description=f"Run one of the paper's tables (NAME: {' '.join(experiments)}) and write NAME.md / .csv / .png beside the paper's numbers.",
+        epilog="CONFIG FLAGS: any field of the preset's config (--seeds, --threads, --planner.solver ddim, ...); "
+        "`metadiffuser experiment NAME --env E --help` lists them all.",
     )
-    if _wants_help(argv) and (not argv or argv[0].startswith("-")):
-        print(usage)
-        return 0
-    if not argv or argv[0].startswith("-"):
-        print(f"metadiffuser experiment: name one of {', '.join(EXPERIMENTS)}", file=sys.stderr)
-        return 2
-    exp = get_experiment(argv[0])
-    pre = argparse.ArgumentParser(prog=f"metadiffuser experiment {exp.name}", add_help=False)
-    pre.add_argument("--env", default="point-robot")
+    pre.add_argument("--env", default="point-robot", help="the task family (default point-robot)")
     pre.add_argument("--preset", default="cpu", choices=PRESETS)
     pre.add_argument("--out", type=Path, default=None, help="experiment folder (default runs/experiments/<env>-<preset>)")
-    pre.add_argument("--quiet", action="store_true")
+    pre.add_argument("--quiet", action="store_true", help="no progress bars")
     pre.add_argument(
         "--arm-seeds", type=int, nargs="+", default=None, help="seeds of the arms that train models of their own (baselines, ablations); default: --seeds; a subset of them"
     )
@@ -159,6 +163,23 @@ def experiment_main(argv: list[str]) -> int:
     pre.add_argument("--address", default=None, help="--executor ray: the cluster to join (default: start a local one)")
     pre.add_argument("--ray.num-cpus", dest="ray_num_cpus", type=float, default=1.0, help="--executor ray: CPUs each task declares")
     pre.add_argument("--ray.num-gpus", dest="ray_num_gpus", type=float, default=0.0, help="--executor ray: GPUs each task declares")
+    return pre
+
+
+def experiment_main(argv: list[str]) -> int:
+    from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment, select_arms
+    from metadiffuser.experiments.jobs import RayExecutor
+    from metadiffuser.experiments.runner import publish_tables, run_experiment
+    from metadiffuser.runtime import set_threads
+
+    if _wants_help(argv) and (not argv or argv[0].startswith("-")):
+        print(experiment_parser("metadiffuser experiment NAME", EXPERIMENTS).format_help())
+        return 0
+    if not argv or argv[0].startswith("-"):
+        print(f"metadiffuser experiment: name one of {', '.join(EXPERIMENTS)}", file=sys.stderr)
+        return 2
+    exp = get_experiment(argv[0])
+    pre = experiment_parser(f"metadiffuser experiment {exp.name}", EXPERIMENTS)
     known, rest = pre.parse_known_args(argv[1:])
     if known.arms is not None:
         exp = select_arms(exp, tuple(known.arms))

@@ -110,7 +110,11 @@ class SumGuide:
         self._other = [g for g in self.guides if not hasattr(g, "ascent_objective")]
 
     def ascent_objective(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        return sum(g.ascent_objective(x, z) for g in self._joint)
+        terms = [g.ascent_objective(x, z) for g in self._joint]
+        total = terms[0]
+        for t in terms[1:]:  # in order, as sum() adds them (0 + t is t exactly)
+            total = total + t
+        return total
 
     def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor:
         g = ascent_gradient(self.ascent_objective, x, z) if self._joint else torch.zeros_like(x)
