@@ -103,6 +103,19 @@ def test_export_and_load(trained, tmp_path):
     with pytest.raises(ValueError, match="features"):
         actor.act(np.zeros((2, actor.in_dim + 1)))
     assert torch.is_tensor(actor.mu.weight)
+    meta = json.loads((tmp_path / "hopper-param" / "expert.json").read_text())
+    (proc,) = meta["training_processes"]  # one process trained the fixture
+    assert proc["started_step"] == 0 and proc["code_revision"] and proc["library_versions"]["torch"]
+    assert proc["library_versions"]["mujoco"] and meta["training_wall_seconds"] > 0 and meta["exported_by"]
+
+
+def test_training_wall_time_adds_up_the_processes_of_a_resumed_run():
+    from metadiffuser.experts.training_log import wall_seconds
+
+    # two processes: the first evaluated at 10 s and 20 s, the resumed one at 5 s and 12 s of its own clock
+    progress = [{"step": 1, "seconds": 10.0}, {"step": 2, "seconds": 20.0}, {"step": 3, "seconds": 5.0}, {"step": 4, "seconds": 12.0}]
+    assert wall_seconds(progress) == 32.0
+    assert wall_seconds([]) == 0.0
 
 
 def test_cli_export_rescores_the_best_snapshots(trained, tmp_path):

@@ -8,7 +8,9 @@ that tree had uncommitted changes) and a hash of the full base config.
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
+import platform
 import subprocess
 from pathlib import Path
 
@@ -30,6 +32,23 @@ def code_revision(src: Path = _SRC) -> str:
     except (OSError, subprocess.SubprocessError):
         return f"metadiffuser {__version__} (not a git checkout)"
     return commit + ("+dirty" if dirty else "")
+
+
+# the distributions whose versions can move a result: the simulator's contacts change a MuJoCo rollout
+# from one patch release to the next (the Ant-Dir expert's test-task return reads 373.8 / 379.4 / 383.4
+# under mujoco 3.3.7 / 3.3.0 / 3.3.6), so a shipped model records them
+RESULT_LIBRARIES = ("torch", "numpy", "gymnasium", "mujoco", "metaworld", "jax", "sbx-rl", "stable-baselines3")
+
+
+def library_versions(names: tuple[str, ...] = RESULT_LIBRARIES) -> dict[str, str | None]:
+    """{distribution: installed version, or None where it is not installed}, plus Python's."""
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in names:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
 
 
 def config_hash(cfg: Config) -> str:

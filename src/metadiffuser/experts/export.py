@@ -13,6 +13,7 @@ from metadiffuser.data.policies import RandomPolicy
 from metadiffuser.experts.actor import load_actor, save_actor
 from metadiffuser.experts.sac import evaluate_policy, expert_policy, mujoco_family, read_expert_config
 from metadiffuser.experts.store import WEIGHTS_DIR, shipped_path
+from metadiffuser.experts.training_log import training_provenance
 
 
 def read_progress(out: Path) -> list[dict]:
@@ -71,15 +72,17 @@ def export_expert(out: Path, dest: Path | None = None, target: float = 0.5, log=
         policy = expert_policy(family, actor)
         return float(np.mean([evaluate_policy(family, policy, seed=RERANK_SEED + 1000 * i) for i in range(3)]))
 
-    best, medium = choose_snapshots(read_progress(out), random_return, target, score if rerank > 0 else None, rerank)
+    records = read_progress(out)
+    best, medium = choose_snapshots(records, random_return, target, score if rerank > 0 else None, rerank)
     summary = {"env": cfg.env, "random_return": random_return, "expert_config": cfg.to_json()}
+    training = training_provenance(out, [r for r in records if r["step"] <= best["step"]])
     for role, rec in (("expert", best), ("medium", medium)):
         actor, meta = load_actor(out / "snapshots" / f"step_{rec['step']:08d}.safetensors", cfg.env)
         path = shipped_path(cfg.env, role, dest or WEIGHTS_DIR)
         info = {"family": cfg.env, "role": role, "step": rec["step"], "eval_return": rec["eval_return"], "random_return": random_return}
         if "rescored_return" in rec:
             info["rescored_return"] = rec["rescored_return"]
-        save_actor(path, actor, {**info, "expert_config": cfg.to_json()})
+        save_actor(path, actor, {**info, "expert_config": cfg.to_json(), **training})
         summary[role] = info
         log(f"[expert] {cfg.env} {role}: snapshot at step {rec['step']} (eval return {rec['eval_return']:.2f}) -> {path}")
     return summary

@@ -43,6 +43,7 @@ from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.experts.actor import SquashedGaussianActor, save_actor
 from metadiffuser.experts.train_state import backend, load_train_state, save_train_state
 from metadiffuser.resume import StopRequest
+from metadiffuser.experts.training_log import record_process
 from metadiffuser.runtime import resolve_device, tb_writer
 
 
@@ -276,6 +277,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
         return out
     if start:
         log(f"[expert] resuming {cfg.env} at step {start}")
+    record_process(out, start)
     writer = tb_writer(out / "tb")
     progress_file = out / "progress.jsonl"
     bar = tqdm(total=cfg.steps, initial=start, desc=f"SAC {cfg.env}", disable=not progress, mininterval=2.0)
