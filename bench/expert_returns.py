@@ -6,7 +6,7 @@ Usage: python bench/expert_returns.py [--envs cheetah-vel cheetah-dir ...] [--ep
        [--per-task]          also the expert's mean return on each test task (e.g. Cheetah-Dir's two directions)
 
 The paper's oracles were per-task SAC experts on mujoco-py envs; ours is one
-ground-truth-conditioned SAC policy per family on Gymnasium v5 (docs/results.md), so compare
+ground-truth-conditioned SAC policy per family on Gymnasium v5 (docs/results/experts.md), so compare
 fractions, not digits.
 """
 

@@ -75,7 +75,7 @@ class ContextConfig:
     focal_eps: float = 0.1
     # observation dimensions the encoder E does not see (zeroed in s and s' of its windows; R and P still
     # see them): a task-varying observation that does not define the task, e.g. Meta-World reach's
-    # resting puck (4 5 6 22 23 24), otherwise lets E name training tasks by it (docs/results.md)
+    # resting puck (4 5 6 22 23 24), otherwise lets E name training tasks by it (docs/results/metaworld.md)
     hidden_obs: tuple[int, ...] = ()
 
 

@@ -60,7 +60,7 @@ for _name in ("metaworld-reach", "metaworld-push", "metaworld-pick-place"):
 # input (and the dual guide with it). Noise on the desired step (before the clip: saturated steps stay
 # saturated) makes every episode differ at a cost of 0.07 in the expert data's mean return (-4.02 vs
 # -3.94 over 50 episodes of each train task; std 0.1 would cost 0.15). Point-Robot's cpu and paper
-# presets take it; `--data.expert-noise 0` restores the single-trajectory data of sessions 1-7.
+# presets take it; `--data.expert-noise 0` restores the earlier single-trajectory data.
 ANALYTIC_EXPERT = {"data.expert_noise": 0.05}
 
 CPU_DIFFUSION_STEPS = 20  # K of the cpu preset (the paper's K in {20, 50, 100}: Table 10 shows 20 costs little)
@@ -102,7 +102,7 @@ QUICK_MANY_TASKS = {"data.episodes_per_task": 1}  # Meta-World's 50 training goa
 
 # MuJoCo families on 2 CPU cores: 200-step episodes and 16-32-step plans need a deeper U-Net (three
 # levels) and more steps than Point-Robot, and fewer episodes per task. Cost on one of this machine's
-# cores (docs/results.md, "Where a MuJoCo run's time goes"): Cheetah-Vel (H = 16) ~80 min per seed,
+# cores (docs/results/ant-dir.md, docs/results/cheetah-vel.md): Cheetah-Vel (H = 16) ~80 min per seed,
 # Ant-Dir (H = 32) ~3.5 h (collect 9 min once per family, pretrain 12, diffusion 30k steps 2.1 h at
 # 4-6 steps/s, evaluation ~23 min per warm start with DDPM, ~11 with DDIM 10 steps).
 MUJOCO_CPU = {

@@ -64,7 +64,7 @@ class DynamicsModel(nn.Module):
 def hidden_window_columns(hidden_obs: tuple[int, ...], obs_dim: int, act_dim: int) -> torch.Tensor:
     """The columns of a window row (s, a, r, s') that hold the observation dimensions `hidden_obs`,
     in s and in s'. Hiding a task-varying observation that does not define the task (Meta-World
-    reach's resting puck) keeps E from naming training tasks by it (docs/results.md, reach)."""
+    reach's resting puck) keeps E from naming training tasks by it (docs/results/metaworld.md)."""
     bad = [d for d in hidden_obs if not 0 <= d < obs_dim]
     if bad:
         raise ValueError(f"context.hidden_obs {bad} outside the {obs_dim} observation dimensions")

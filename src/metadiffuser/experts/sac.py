@@ -42,8 +42,8 @@ from metadiffuser.envs.base import Task
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.experts.actor import SquashedGaussianActor, save_actor
 from metadiffuser.experts.train_state import backend, load_train_state, save_train_state
-from metadiffuser.resume import StopRequest
 from metadiffuser.experts.training_log import record_process
+from metadiffuser.resume import StopRequest
 from metadiffuser.runtime import resolve_device, tb_writer
 
 
@@ -140,7 +140,7 @@ DEFAULTS: dict[str, dict] = {
     "cheetah-dir": {"steps": 400_000, "backend": "sbx"},
     "ant-dir": {"steps": 1_000_000, "backend": "sbx"},
     # Hopper-Param: CORRO's own recipe (alpha 0.2, one update per 2 env steps, 10k random steps first),
-    # on the family's 40 tasks: best 164.5 at 580k, against 99.7 for the old recipe (docs/results.md)
+    # on the family's 40 tasks: best 164.5 at 580k, against 99.7 for the old recipe (docs/results/experts.md)
     "hopper-param": {"steps": 600_000, "backend": "sbx", "task_pool": "family", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
     # Walker-Param: CORRO's recipe and budget (1.2M steps): 286.9 +- 9.9 at 540k, against 272.8 +- 50.9 before
     "walker-param": {"steps": 1_200_000, "backend": "sbx", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
