@@ -40,3 +40,38 @@ def train_on_reward_shift_tasks(reward_shift_tasks):
         return cfg, model, z
 
     return fit
+
+
+
+# Skips that a complete `[test]` install may still produce: the rollout video needs an offscreen GL library
+# from the system (OSMesa or EGL), which pip cannot install.
+ALLOWED_SKIPS = ("test_mujoco_pipeline.py::test_rollout_video",)
+
+
+def unexpected_skips(reports: list) -> list[str]:
+    """`nodeid: reason` of each skip outside ALLOWED_SKIPS."""
+    out = []
+    for r in reports:
+        if any(r.nodeid.endswith(a) for a in ALLOWED_SKIPS):
+            continue
+        reason = r.longrepr[2] if isinstance(r.longrepr, tuple) else str(r.longrepr)
+        out.append(f"{r.nodeid or '(a module)'}: {reason}")
+    return out
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_sessionfinish(session, exitstatus):
+    """With METADIFFUSER_STRICT_SKIPS=1 (CI sets it) any other skip fails the run: a broken install
+    (mujoco, sbx, metaworld or ray not importable) would otherwise skip whole modules and stay green."""
+    import os
+
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if os.environ.get("METADIFFUSER_STRICT_SKIPS") != "1" or reporter is None:
+        return
+    bad = unexpected_skips(reporter.stats.get("skipped", []))
+    if bad:
+        reporter.write_line(f"METADIFFUSER_STRICT_SKIPS: {len(bad)} unexpected skip(s), failing the run:", red=True)
+        for line in bad:
+            reporter.write_line(f"  {line}", red=True)
+        if exitstatus == 0:
+            session.exitstatus = 1
