@@ -21,7 +21,7 @@ from context_neighbours import contexts, param_slice
 
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.loading import open_run
+from metadiffuser.methods.registry import open_run
 
 
 def overwrite(ds: TaskDataset, dims: list[slice], donor: TaskDataset) -> TaskDataset:

@@ -18,7 +18,7 @@ import torch
 
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.evaluation.rollout import infer_contexts
-from metadiffuser.loading import open_run
+from metadiffuser.methods.registry import open_run
 
 
 def param_slice(text: str) -> slice:

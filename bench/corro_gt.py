@@ -28,7 +28,7 @@ from metadiffuser.context.corro import CorroEncoder, info_nce
 from metadiffuser.data.prepare import normalize_transitions
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.data.windows import transitions
-from metadiffuser.loading import open_run
+from metadiffuser.methods.registry import open_run
 
 
 def task_transitions(run, family, tasks, qualities) -> list[np.ndarray]:

@@ -26,7 +26,8 @@ import torch
 
 from metadiffuser.data.collect import rollout
 from metadiffuser.envs.base import Task
-from metadiffuser.experts.sac import ExpertConfig, TaskSamplingEnv, _snapshot, default_expert_config, expert_policy, make_model, mujoco_family
+from metadiffuser.experts.config import ExpertConfig
+from metadiffuser.experts.sac import TaskSamplingEnv, actor_snapshot, default_expert_config, expert_policy, make_model, mujoco_family
 
 
 class ScaledTasks(TaskSamplingEnv):
@@ -82,7 +83,7 @@ def main() -> None:
     t0 = time.time()
     for k in range(args.steps // 10_000):
         model.learn(10_000, reset_num_timesteps=False)
-        policy = expert_policy(family, _snapshot(model, family, cfg))
+        policy = expert_policy(family, actor_snapshot(model, family, cfg))
         rec = {
             "step": (k + 1) * 10_000,
             "nominal": mean_return(family, [nominal], policy, 2, seed=5),

@@ -25,7 +25,7 @@ from context_neighbours import param_slice
 
 from metadiffuser.data.storage import load_task_dataset
 from metadiffuser.evaluation.rollout import run_episodes
-from metadiffuser.loading import load_agent
+from metadiffuser.methods.registry import load_agent
 from metadiffuser.planning.planner import ReplanningPolicy
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import seed_everything

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 from probe_states import warm_start_states
 
-from metadiffuser.loading import load_agent
+from metadiffuser.methods.registry import load_agent
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device
 

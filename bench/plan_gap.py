@@ -29,7 +29,7 @@ import torch
 
 from metadiffuser.data.prepare import normalize_plans
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.loading import load_agent
+from metadiffuser.methods.registry import load_agent
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device, seed_everything
 from metadiffuser.visualization.figures import plan_discrepancy, with_lambda

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metadiffuser.loading import load_agent
+from metadiffuser.methods.registry import load_agent
 from metadiffuser.planning.planner import Planner
 from metadiffuser.runs import RunDir, family_of, load_config
 

@@ -21,7 +21,7 @@ import torch
 from metadiffuser.context.window_reward import WindowReturnModel, return_windows
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.evaluation.rollout import infer_contexts
-from metadiffuser.loading import open_run
+from metadiffuser.methods.registry import open_run
 
 
 def main() -> None:

@@ -20,7 +20,7 @@ import torch
 from probe_states import warm_start_states
 
 from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample
-from metadiffuser.loading import load_agent
+from metadiffuser.methods.registry import load_agent
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device
 

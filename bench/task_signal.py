@@ -24,7 +24,7 @@ import numpy as np
 from metadiffuser.data.prepare import normalize_transitions
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.data.windows import transitions
-from metadiffuser.loading import open_run
+from metadiffuser.methods.registry import open_run
 
 
 def true_next(family, task, states: np.ndarray, actions: np.ndarray) -> np.ndarray:

@@ -186,7 +186,7 @@ def test_a_crafted_pickle_is_refused_without_running(tmp_path):
     evil.write_bytes(pickle.dumps({"state": _Payload(marker)}))
     with pytest.raises(CheckpointError, match="not a readable safetensors"):
         load_checkpoint(evil, "context")
-    from metadiffuser.experts.actor import load_actor
+    from metadiffuser.envs.shipped_experts import load_actor
 
     with pytest.raises(CheckpointError):
         load_actor(evil)
@@ -214,7 +214,7 @@ def test_checkpoint_of_another_config_names_the_fields(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["--preset", "quick", "--out", str(out), "--quiet", "--context.steps", "5", "--diffusion.steps", "5", "--eval.warm_starts", "expert"]
     assert main(["run", *args]) == 0
-    from metadiffuser.loading import load_agent
+    from metadiffuser.methods.registry import load_agent
     from metadiffuser.runs import RunDir, load_config
 
     cfg = load_config(RunDir(out))

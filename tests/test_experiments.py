@@ -103,7 +103,7 @@ def test_eval_only_and_training_arms_run_once(tmp_path, capsys):
     import torch
 
     from metadiffuser.data.storage import load_datasets
-    from metadiffuser.loading import load_agent
+    from metadiffuser.methods.registry import load_agent
     from metadiffuser.runs import RunDir, family_of, load_config
 
     run = RunDir(out / "ours-gt")

@@ -12,10 +12,13 @@ import torch
 pytest.importorskip("mujoco")
 pytest.importorskip("stable_baselines3")
 
-from metadiffuser.experts.actor import load_actor  # noqa: E402
+from metadiffuser.envs.shipped_experts import (
+    load_actor,  # noqa: E402
+    load_shipped_actor,  # noqa: E402
+)
+from metadiffuser.experts.config import ExpertConfig  # noqa: E402
 from metadiffuser.experts.export import choose_snapshots, export_expert, read_progress  # noqa: E402
-from metadiffuser.experts.sac import ExpertConfig, train_expert  # noqa: E402
-from metadiffuser.experts.store import load_shipped_actor  # noqa: E402
+from metadiffuser.experts.sac import train_expert  # noqa: E402
 
 TINY = ExpertConfig(env="hopper-param", steps=400, hidden=(16, 16), batch_size=32, learning_starts=100, eval_every=200, device="cpu", threads=1)
 
@@ -172,7 +175,7 @@ def test_sbx_resume_continues(trained_sbx, tmp_path):
 
 
 def test_configs_written_before_backends_read_as_sb3():
-    from metadiffuser.experts.sac import config_identity
+    from metadiffuser.experts.config import config_identity
 
     old = {k: v for k, v in TINY.to_json().items() if k != "backend"}
     assert config_identity(old) == TINY.identity() != SBX_TINY.identity()
@@ -206,7 +209,8 @@ def test_healthy_shaping_ends_training_episodes_on_a_fall_and_pays_for_health():
 
 def test_family_task_pool_trains_on_the_familys_own_tasks_only():
     from metadiffuser.envs import get_family
-    from metadiffuser.experts.sac import TaskSamplingEnv, config_identity
+    from metadiffuser.experts.config import config_identity
+    from metadiffuser.experts.sac import TaskSamplingEnv
 
     family = get_family("hopper-param")
     own = {tuple(t.params) for t in family.all_tasks()}
@@ -265,7 +269,7 @@ def test_rollouts_of_several_steps_still_evaluate_and_save_every_eval_every_step
 
 
 def test_entropy_and_update_settings_are_checked_and_old_configs_read_as_the_defaults():
-    from metadiffuser.experts.sac import config_identity
+    from metadiffuser.experts.config import config_identity
 
     for bad in ("0", "-0.1", "alpha"):
         with pytest.raises(ValueError, match="ent_coef"):

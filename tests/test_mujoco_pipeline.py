@@ -13,8 +13,11 @@ pytest.importorskip("mujoco")
 
 from metadiffuser.cli import main  # noqa: E402
 from metadiffuser.envs import get_family  # noqa: E402
-from metadiffuser.experts.actor import SquashedGaussianActor, save_actor  # noqa: E402
-from metadiffuser.experts.store import shipped_path  # noqa: E402
+from metadiffuser.envs.shipped_experts import (  # noqa: E402
+    SquashedGaussianActor,
+    save_actor,
+    shipped_path,  # noqa: E402
+)
 
 
 def write_standin_experts(root, env: str) -> None:

@@ -61,14 +61,15 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     ckpt.write_bytes(saved[:-1] + bytes([saved[-1] ^ 1]))  # other model bytes: another key
     try:
         from metadiffuser.evaluation.cache import evaluation_keys
+        from metadiffuser.methods.registry import agent_of
         from metadiffuser.runs import RunDir, load_config
 
         run = RunDir(out)
         cfg = load_config(run)
-        changed = evaluation_keys(cfg, run, 0)["expert"]
+        changed = evaluation_keys(cfg, run, 0, agent_of(cfg).sections)["expert"]
     finally:
         ckpt.write_bytes(saved)
-    assert changed != evaluation_keys(cfg, run, 0)["expert"]
+    assert changed != evaluation_keys(cfg, run, 0, agent_of(cfg).sections)["expert"]
     # a planner field added later keys old evaluations as before at its old value, and anew at another
     import dataclasses
 
@@ -76,7 +77,7 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     from metadiffuser.experiments.jobs import have_results
 
     lof = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, lower_order_final=True))
-    assert evaluation_keys(lof, run, 0)["expert"] != evaluation_keys(cfg, run, 0)["expert"]
+    assert evaluation_keys(lof, run, 0, agent_of(lof).sections)["expert"] != evaluation_keys(cfg, run, 0, agent_of(cfg).sections)["expert"]
     records = json.loads(first)
     assert have_results(out / "results.json", cfg) and not have_results(out / "results.json", lof)
     for r in records:
@@ -133,7 +134,7 @@ def test_the_unet_return_model_is_trained_stored_and_steers(tmp_path):
     and is what the planner scores candidates and guides with."""
     from metadiffuser.checkpoint import load_checkpoint
     from metadiffuser.diffusion.guidance import WindowReturnGuide
-    from metadiffuser.loading import load_agent
+    from metadiffuser.methods.registry import load_agent
     from metadiffuser.runs import RunDir, load_config
 
     out = tmp_path / "unet"
@@ -174,7 +175,7 @@ def test_snapshots_of_the_generator_are_kept_and_evaluated(tmp_path, capsys):
 def test_hidden_observation_dims_are_invisible_to_the_stored_encoder(tmp_path):
     """--context.hidden-obs: the encoder of a trained run, as loaded for evaluation, ignores those
     observation dims in s and s' and sees every other column; the default keeps older runs' hashes."""
-    from metadiffuser.loading import load_context
+    from metadiffuser.methods.components import context_of
     from metadiffuser.runs import RunDir, load_config
 
     out = tmp_path / "hidden"
@@ -182,7 +183,7 @@ def test_hidden_observation_dims_are_invisible_to_the_stored_encoder(tmp_path):
         assert main([stage, "--preset", "quick", "--out", str(out), "--quiet", "--context.hidden-obs", "1"]) == 0
     run = RunDir(out)
     cfg = load_config(run)
-    model, _ = load_context(cfg, run, 0, torch.device("cpu"))
+    model, _ = context_of(cfg, run, 0, torch.device("cpu"))
     obs, act = model.obs_dim, model.act_dim
     hidden = {1, obs + act + 1 + 1}  # s[1] and s'[1] of the rows (s, a, r, s')
     g = torch.Generator().manual_seed(0)

@@ -68,8 +68,9 @@ def test_method_names_are_compared_only_in_the_registry():
     assert len(hits) <= 2, hits
 
 
-def test_no_lower_layer_imports_the_pipeline():
-    lower = ("envs", "data", "nn", "context", "diffusion", "planning", "evaluation", "baselines", "experts", "methods")
-    imports = re.compile(r"^from metadiffuser import pipeline|metadiffuser\.pipeline", re.M)
-    hits = [str(p.relative_to(SRC)) for d in lower for p in (SRC / d).rglob("*.py") if imports.search(p.read_text())]
-    assert hits == []
+def test_the_layers_import_only_downwards():
+    """pyproject's import-linter contract: envs -> data -> context -> diffusion -> planning -> evaluation ->
+    methods -> pipeline -> experiments -> cli, no import loops (imports inside functions count too)."""
+    from importlinter.cli import lint_imports
+
+    assert lint_imports(config_filename=str(SRC.parents[1] / "pyproject.toml"), no_cache=True, no_logo=True) == 0

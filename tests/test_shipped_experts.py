@@ -12,8 +12,9 @@ pytest.importorskip("mujoco")
 from metadiffuser.data.collect import rollout  # noqa: E402
 from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
 from metadiffuser.envs import MUJOCO_FAMILIES, get_family  # noqa: E402
-from metadiffuser.experts.sac import ExpertConfig, default_expert_config  # noqa: E402
-from metadiffuser.experts.store import ROLES, shipped_path  # noqa: E402
+from metadiffuser.envs.shipped_experts import ROLES, shipped_path  # noqa: E402
+from metadiffuser.experts.config import ExpertConfig  # noqa: E402
+from metadiffuser.experts.sac import default_expert_config  # noqa: E402
 
 SHIPPED = MUJOCO_FAMILIES  # every MuJoCo family, the PEARL variants included
 

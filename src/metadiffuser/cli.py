@@ -246,8 +246,9 @@ def visualize_main(argv: list[str]) -> int:
 
 
 def expert_main(argv: list[str]) -> int:
+    from metadiffuser.experts.config import ExpertConfig
     from metadiffuser.experts.export import export_expert
-    from metadiffuser.experts.sac import ExpertConfig, default_expert_config, train_expert
+    from metadiffuser.experts.sac import default_expert_config, train_expert
 
     if _wants_help(argv) and argv[0] not in ("train", "export"):
         print("usage: metadiffuser expert train|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")

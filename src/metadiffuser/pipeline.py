@@ -30,8 +30,7 @@ from metadiffuser.evaluation.agent import meta_test
 from metadiffuser.evaluation.cache import EvaluationCache, evaluation_keys
 from metadiffuser.evaluation.report import csv_table, make_record, markdown_table, report_markdown, summarize, summary_columns, write_results
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
-from metadiffuser.loading import load_agent
-from metadiffuser.methods.registry import agent_of, method_name
+from metadiffuser.methods.registry import agent_of, load_agent, method_name
 from metadiffuser.resume import StageLock
 from metadiffuser.runs import RunDir, collection_settings, family_of, locked, reuse_from, save_config
 from metadiffuser.runtime import resolve_device, seed_everything, set_threads
@@ -128,7 +127,7 @@ def _evaluate_one_seed(cfg: Config, run: RunDir, seed: int, tag: str, shared: _M
     models and settings were evaluated before, else by meta-testing (and then cached)."""
     with _seed_lock(run, seed, tag):
         cache = EvaluationCache(run.root / "evaluations.json")  # read now: another process may have filled it
-        keys = evaluation_keys(cfg, run, seed)
+        keys = evaluation_keys(cfg, run, seed, agent_of(cfg).sections)
         records, timings, agent = [], [], None
         E = cfg.eval.episodes_per_task
         for q in cfg.eval.warm_starts:

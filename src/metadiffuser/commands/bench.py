@@ -21,7 +21,9 @@ from metadiffuser.data.storage import load_datasets
 from metadiffuser.evaluation.agent import meta_test
 from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
-from metadiffuser.loading import load_agent, load_context, train_data
+from metadiffuser.loading import train_data
+from metadiffuser.methods.components import context_of
+from metadiffuser.methods.registry import load_agent
 from metadiffuser.planning.agent import PlannerAgent
 from metadiffuser.planning.planner import Planner, solver_options
 from metadiffuser.runs import RunDir, family_of, load_config
@@ -84,7 +86,7 @@ def training_steps_per_second(cfg, run: RunDir, seed: int, steps: int = 30) -> f
     from metadiffuser.resume import TrainRuntime
 
     device = resolve_device(cfg.device)
-    context, norms = load_context(cfg, run, seed, device)
+    context, norms = context_of(cfg, run, seed, device)
     family, tasks, by_q = train_data(cfg, run)
     from metadiffuser.data.prepare import plan_arrays
 

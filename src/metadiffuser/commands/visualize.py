@@ -10,8 +10,7 @@ import torch
 
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.loading import load_agent
-from metadiffuser.methods.registry import method_name
+from metadiffuser.methods.registry import load_agent, method_name
 from metadiffuser.planning.agent import PlannerAgent
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device, seed_everything

@@ -16,7 +16,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from metadiffuser.checkpoint import read_meta
 from metadiffuser.envs.base import Task, TaskFamily
+from metadiffuser.envs.shipped_experts import ROLES, load_shipped_actor, shipped_path
 
 # A raw Gymnasium MuJoCo env (MujocoEnv: .model, .data, set_state, _get_obs, dt); the bindings
 # ship no type information, so the hooks that reach into the simulator take it untyped.
@@ -145,8 +147,6 @@ class MujocoFamily(TaskFamily):
     # ---- the shipped experts
     def _actor(self, which: str):
         if which not in self._actors:
-            from metadiffuser.experts.store import load_shipped_actor
-
             self._actors[which] = load_shipped_actor(self.name, which, self.experts_dir)
         return self._actors[which]
 
@@ -157,9 +157,6 @@ class MujocoFamily(TaskFamily):
 
     def expert_info(self) -> dict:
         """The shipped experts' metadata (training step and evaluation return of each role)."""
-        from metadiffuser.checkpoint import read_meta
-        from metadiffuser.experts.store import ROLES, shipped_path
-
         paths = {role: shipped_path(self.name, role, self.experts_dir) for role in ROLES}
         return {role: read_meta(p) for role, p in paths.items() if p.exists()}
 

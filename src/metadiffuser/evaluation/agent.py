@@ -10,20 +10,16 @@ RewardObserver is told each step's rewards (Prompt-DT's return-to-go needs them)
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Protocol
 
 import numpy as np
 import torch
 
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.envs.base import TaskFamily
-from metadiffuser.evaluation.rollout import BatchPolicy, TimedPolicy, run_episodes
+from metadiffuser.evaluation.rollout import BatchPolicy, RewardObserver, TimedPolicy, run_episodes
 
-
-@runtime_checkable
-class RewardObserver(Protocol):
-    def observe(self, rewards: np.ndarray, env_indices: np.ndarray) -> None:
-        """The rewards [n] of the last step of the active envs `env_indices` [n]."""
+__all__ = ["Agent", "RewardObserver", "meta_test"]
 
 
 class Agent(Protocol):

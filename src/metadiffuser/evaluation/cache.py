@@ -18,7 +18,6 @@ from pathlib import Path
 
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import Config, planner_identity
-from metadiffuser.methods.registry import agent_of
 from metadiffuser.runs import RunDir
 
 FORMAT = 1
@@ -40,7 +39,7 @@ def model_files(cfg: Config, run: RunDir, seed: int) -> list[Path]:
     return [p for p in files if p.exists()]
 
 
-def evaluation_keys(cfg: Config, run: RunDir, seed: int) -> dict[str, str]:
+def evaluation_keys(cfg: Config, run: RunDir, seed: int, sections: tuple[str, ...]) -> dict[str, str]:
     """{warm start: digest of what that (seed, warm-start) evaluation depends on}; the seed's model files
     and the data index are read once for all its warm starts."""
     index = run.data / "index.json"
@@ -49,7 +48,7 @@ def evaluation_keys(cfg: Config, run: RunDir, seed: int) -> dict[str, str]:
         "seed": seed,
         "eval": {k: v for k, v in asdict(cfg.eval).items() if k != "warm_starts"},
         "planner": planner_identity(asdict(cfg.planner)),
-        "config_hash": cfg.section_hash(*agent_of(cfg).sections),
+        "config_hash": cfg.section_hash(*sections),
         "data": file_digest(index) if index.exists() else None,
         "models": {p.name: file_digest(p) for p in model_files(cfg, run, seed)},
     }

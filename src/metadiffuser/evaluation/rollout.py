@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -21,6 +22,14 @@ from metadiffuser.envs.base import Task, TaskFamily
 BatchPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
+@runtime_checkable
+class RewardObserver(Protocol):
+    """A batch policy that is told each step's rewards (Prompt-DT's return-to-go needs them)."""
+
+    def observe(self, rewards: np.ndarray, env_indices: np.ndarray) -> None:
+        """The rewards [n] of the last step of the active envs `env_indices` [n]."""
+
+
 def run_episodes(
     family: TaskFamily,
     tasks: list[Task],
@@ -34,8 +43,6 @@ def run_episodes(
     A policy with an `observe(rewards, env_indices)` method is told each step's rewards (Prompt-DT
     needs them for its return-to-go). `success` [n_tasks, E], if given, is filled with whether each
     episode reached the env's `info["success"]` (Meta-World) at any step."""
-    from metadiffuser.evaluation.agent import RewardObserver
-
     observe = policy.observe if isinstance(policy, RewardObserver) else None
     E = episodes_per_task
     envs = [family.make_env(tasks[j // E]) for j in range(len(tasks) * E)]
@@ -72,8 +79,6 @@ class TimedPolicy:
     every active episode)."""
 
     def __init__(self, policy: BatchPolicy):
-        from metadiffuser.evaluation.agent import RewardObserver
-
         self.policy, self.calls, self.seconds = policy, 0, 0.0
         if isinstance(policy, RewardObserver):
             self.observe = policy.observe

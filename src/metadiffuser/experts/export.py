@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from metadiffuser.data.policies import RandomPolicy
-from metadiffuser.experts.actor import load_actor, save_actor
-from metadiffuser.experts.sac import evaluate_policy, expert_policy, mujoco_family, read_expert_config
-from metadiffuser.experts.store import WEIGHTS_DIR, shipped_path
+from metadiffuser.envs.shipped_experts import WEIGHTS_DIR, load_actor, save_actor, shipped_path
+from metadiffuser.experts.config import read_expert_config
+from metadiffuser.experts.sac import evaluate_policy, expert_policy, mujoco_family
 from metadiffuser.experts.training_log import training_provenance
 
 

@@ -22,11 +22,9 @@ export the same plain torch actor, so shipped experts load without either librar
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,114 +38,12 @@ from metadiffuser.data.policies import ExpertPolicy
 from metadiffuser.envs import get_family
 from metadiffuser.envs.base import Task
 from metadiffuser.envs.mujoco_base import MujocoFamily
-from metadiffuser.experts.actor import SquashedGaussianActor, save_actor
+from metadiffuser.envs.shipped_experts import SquashedGaussianActor, save_actor
+from metadiffuser.experts.config import DEFAULTS, TASK_POOLS, ExpertConfig, config_identity, sac_ent_coef
 from metadiffuser.experts.train_state import backend, load_train_state, save_train_state
 from metadiffuser.experts.training_log import record_process
 from metadiffuser.resume import StopRequest
 from metadiffuser.runtime import resolve_device, tb_writer
-
-
-@dataclass(frozen=True)
-class ExpertConfig:
-    env: str = "cheetah-vel"
-    steps: int = 300_000
-    hidden: tuple[int, ...] = (128, 128)  # SB3 default 256x256 updates ~2x slower on CPU
-    batch_size: int = 256
-    lr: float = 3e-4
-    gamma: float = 0.99
-    tau: float = 0.005
-    learning_starts: int = 5_000
-    eval_every: int = 10_000  # evaluate, snapshot the actor and checkpoint every this many steps
-    seed: int = 0
-    device: str = "auto"
-    threads: int = 1
-    backend: str = "sb3"  # "sbx" (JAX, faster on CPU) or "sb3"; the shipped experts record theirs
-    # Training-time shaping only (evaluation and export use the benchmark's reward): "healthy" ends a
-    # training episode when Gymnasium's health check fails and pays +1 per healthy step, so that a
-    # benchmark without termination (CORRO's Hopper) does not teach the expert to dive and crawl.
-    train_shaping: str = ""
-    # Which tasks the training episodes are drawn from: "sampled", a fresh draw from the family's task
-    # distribution every episode (one expert for any task); "family", the family's own 40 tasks in
-    # turn (train and test, as the paper's per-task experts and its Oracle were trained). A 41-D
-    # continuous space of Hopper dynamics is far harder to cover than 40 of its points.
-    task_pool: str = "sampled"
-    # SAC's entropy coefficient: "auto" (tuned to a target entropy, SB3's default) or a fixed number
-    # such as "0.2" (CORRO's expert scripts: alpha 0.2, no tuning).
-    ent_coef: str = "auto"
-    # Gradient steps per `train_freq` env steps: 1 / 1 is one update per env step; CORRO's scripts
-    # collect 2 episodes, then update 200 times (one update per 2 env steps: train_freq 2).
-    train_freq: int = 1
-    gradient_steps: int = 1
-
-    def to_json(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def __post_init__(self) -> None:
-        if self.backend not in BACKENDS:
-            raise ValueError(f"unknown SAC backend {self.backend!r}; choose from {BACKENDS}")
-        if self.train_shaping not in SHAPINGS:
-            raise ValueError(f"unknown train_shaping {self.train_shaping!r}; choose from {SHAPINGS}")
-        if self.task_pool not in TASK_POOLS:
-            raise ValueError(f"unknown task_pool {self.task_pool!r}; choose from {TASK_POOLS}")
-        sac_ent_coef(self.ent_coef)
-        if self.train_freq < 1 or self.gradient_steps < 1:
-            raise ValueError(f"train_freq and gradient_steps must be >= 1, got {self.train_freq} and {self.gradient_steps}")
-
-    def identity(self) -> dict:
-        """What a resumed run must share with the run it continues (it may train longer)."""
-        return config_identity(self.to_json())
-
-
-RESUMABLE_KEYS = ("steps", "eval_every", "threads", "device")
-# What a stored config that predates a field meant by its absence.
-LEGACY_DEFAULTS = {"backend": "sb3", "train_shaping": "", "task_pool": "sampled", "ent_coef": "auto", "train_freq": 1, "gradient_steps": 1}
-BACKENDS = ("sb3", "sbx")
-SHAPINGS = ("", "healthy")
-TASK_POOLS = ("sampled", "family")
-
-
-def sac_ent_coef(value: str) -> str | float:
-    """ExpertConfig.ent_coef as the SAC libraries take it: "auto" (or "auto_<init>") or a positive float."""
-    if value == "auto" or value.startswith("auto_"):
-        return value
-    try:
-        alpha = float(value)
-    except ValueError:
-        alpha = -1.0
-    if not alpha > 0:
-        raise ValueError(f"ent_coef must be 'auto' or a positive number, got {value!r}")
-    return alpha
-
-
-def config_identity(d: dict) -> dict:
-    """The identity of a stored config dict; configs written before backends (shapings, task pools,
-    entropy and update settings) existed were SB3's (unshaped, sampled, auto entropy, 1 update per step)."""
-    full = {**LEGACY_DEFAULTS, **d}
-    return {k: v for k, v in json.loads(json.dumps(full)).items() if k not in RESUMABLE_KEYS}
-
-
-def read_expert_config(out: Path) -> ExpertConfig:
-    d: dict[str, Any] = json.loads((Path(out) / "expert_config.json").read_text())
-    kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-    return ExpertConfig(**kwargs)
-
-
-# What each family's expert needs within this machine's budget (SAC ~55-65 steps/s per core).
-# The shipped experts are the best evaluated snapshots of runs this long (Ant-Dir walks only after ~600k).
-# The CORRO variants (the paper's Ant-Dir, Hopper-Param, Walker-Param) train with SBX.
-DEFAULTS: dict[str, dict] = {
-    "cheetah-vel": {"steps": 400_000},
-    "cheetah-dir": {"steps": 400_000, "backend": "sbx"},
-    "ant-dir": {"steps": 1_000_000, "backend": "sbx"},
-    # Hopper-Param: CORRO's own recipe (alpha 0.2, one update per 2 env steps, 10k random steps first),
-    # on the family's 40 tasks: best 164.5 at 580k, against 99.7 for the old recipe (docs/results/experts.md)
-    "hopper-param": {"steps": 600_000, "backend": "sbx", "task_pool": "family", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
-    # Walker-Param: CORRO's recipe and budget (1.2M steps): 286.9 +- 9.9 at 540k, against 272.8 +- 50.9 before
-    "walker-param": {"steps": 1_200_000, "backend": "sbx", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
-    "ant-dir-pearl": {"steps": 1_000_000},
-    "hopper-param-pearl": {"steps": 300_000},
-    "walker-param-pearl": {"steps": 300_000},
-}
 
 
 def mujoco_family(env: str) -> MujocoFamily:
@@ -231,7 +127,7 @@ def evaluate_policy(family: MujocoFamily, policy, seed: int = 777) -> float:
     return float(np.mean([ep.episode_return for k, t in enumerate(tasks) for ep in rollout(family, t, policy, n, seed + 100 * k)]))
 
 
-def _snapshot(model, family: MujocoFamily, cfg: ExpertConfig) -> SquashedGaussianActor:
+def actor_snapshot(model, family: MujocoFamily, cfg: ExpertConfig) -> SquashedGaussianActor:
     return backend(cfg.backend).actor(model, family.obs_dim + family.feature_dim, family.act_dim, cfg.hidden).eval()
 
 
@@ -299,7 +195,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True)
             n, prev = self.model.num_timesteps, self.last
             self.last = n
             if evaluation_due(prev, n, cfg.eval_every, cfg.steps):
-                actor = _snapshot(self.model, family, cfg)
+                actor = actor_snapshot(self.model, family, cfg)
                 ret = evaluate_policy(family, expert_policy(family, actor))
                 save_actor(out / "snapshots" / f"step_{n:08d}.safetensors", actor, {"family": cfg.env, "step": n, "eval_return": ret})
                 save_train_state(state_path, self.model, cfg)

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from metadiffuser.experts.actor import SquashedGaussianActor
+from metadiffuser.envs.shipped_experts import SquashedGaussianActor
 
 STATES = ("actor_state", "qf_state", "ent_coef_state", "key")
 

@@ -13,7 +13,8 @@ import numpy as np
 import torch
 
 from metadiffuser.checkpoint import load_checkpoint, save_checkpoint
-from metadiffuser.experts.actor import SquashedGaussianActor
+from metadiffuser.envs.shipped_experts import SquashedGaussianActor
+from metadiffuser.experts.config import config_identity
 from metadiffuser.resume import load_optimizer, optimizer_tensors
 
 
@@ -93,8 +94,6 @@ def save_train_state(path: Path, model, cfg) -> None:
 
 
 def load_train_state(path: Path, model, cfg) -> int:
-    from metadiffuser.experts.sac import config_identity
-
     tensors, meta = load_checkpoint(path, "sac-train-state")
     if config_identity(meta["config"]) != cfg.identity():
         raise ValueError(f"{path} was written by another expert config; use another --out or the same settings")

@@ -8,12 +8,26 @@ from metadiffuser.baselines.cvae import CVAEPlanner, PlanCVAE, train_cvae
 from metadiffuser.checkpoint import load_module
 from metadiffuser.config import Config
 from metadiffuser.context.models import ContextModel
+from metadiffuser.context.window_reward import WindowReturnModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.diffusion.train import build_unet, train_diffusion
-from metadiffuser.methods.planner_agent import load_window_return
 from metadiffuser.methods.specs import GeneratorSpec
 from metadiffuser.planning.planner import Planner
+
+
+def window_return_model(cfg: Config, obs_dim: int, act_dim: int) -> WindowReturnModel:
+    """The appendix's U-Net half over an H-step plan window, at the generator's width."""
+    return WindowReturnModel(cfg.diffusion.horizon, obs_dim + act_dim, cfg.context.z_dim, dim=cfg.diffusion.dim, dim_mults=tuple(cfg.diffusion.dim_mults))
+
+
+def load_window_return(cfg: Config, tensors: dict, obs_dim: int, act_dim: int, device: torch.device) -> WindowReturnModel | None:
+    """The trained window-return model of a `reward_arch = unet` run (None for mlp)."""
+    if cfg.context.reward_arch != "unet":
+        return None
+    model = window_return_model(cfg, obs_dim, act_dim)
+    load_module(model, tensors, "window_reward")
+    return model.to(device).eval()
 
 
 def _diffusion_planner(cfg: Config, tensors: dict, meta: dict, context: ContextModel, norms: TrajectoryNormalizers, device: torch.device) -> Planner:

@@ -12,29 +12,25 @@ from pathlib import Path
 
 import torch
 
-from metadiffuser.checkpoint import load_module, module_tensors, save_checkpoint
+from metadiffuser.checkpoint import module_tensors, save_checkpoint
 from metadiffuser.config import Config
 from metadiffuser.context.ground_truth import gt_contexts
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import pretrain_context
-from metadiffuser.context.window_reward import WindowReturnModel, return_windows, train_window_return
+from metadiffuser.context.window_reward import return_windows, train_window_return
 from metadiffuser.context.z_bank import fixed_z_bank, learned_z_bank
 from metadiffuser.data.prepare import Ragged, fit_normalizers, plan_arrays
 from metadiffuser.envs import Task, TaskFamily
 from metadiffuser.evaluation.rollout import infer_contexts
-from metadiffuser.loading import context_data, load_context, train_data
+from metadiffuser.loading import context_data, train_data
+from metadiffuser.methods.components import context_of, encoder_of, generator_of
+from metadiffuser.methods.generators import window_return_model
 from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.planning.agent import ContextSource, PlannerAgent
 from metadiffuser.runs import CONTEXT_SECTIONS, RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
 from metadiffuser.runtime import resolve_device, seed_everything
 
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
-
-
-def _registry():
-    from metadiffuser.methods import registry
-
-    return registry
 
 
 @locked("pretrain")
@@ -52,7 +48,7 @@ def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log
     family, tasks, by_q = train_data(cfg, run)
     norms = fit_normalizers([ds for q in by_q for ds in by_q[q]])
     windows, trans = context_data(cfg, family, by_q, norms)
-    enc = _registry().encoder_of(cfg)
+    enc = encoder_of(cfg)
     fixed_z = gt_contexts(family, tasks, cfg.context.z_dim) if enc.ground_truth else None
     with training(cfg, run, seed, name, h, seed_everything(seed), force, progress) as rt:
         model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, rt, fixed_z, enc.build, enc.objective)
@@ -63,7 +59,7 @@ def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log
 
 def training_z_bank(cfg: Config, family: TaskFamily, tasks: list[Task], context: ContextModel, windows: Ragged, gen: torch.Generator) -> torch.Tensor:
     """[n_train, z_bank, z_dim]: the contexts the generator is trained on."""
-    if _registry().encoder_of(cfg).ground_truth:
+    if encoder_of(cfg).ground_truth:
         return fixed_z_bank(gt_contexts(family, tasks, cfg.context.z_dim), cfg.diffusion.z_bank)
     return learned_z_bank(context, windows, len(tasks), len(cfg.context.train_qualities), cfg.diffusion.z_bank, cfg.diffusion.z_windows, gen)
 
@@ -74,7 +70,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     h = hash_if_pending(cfg, ckpt, "diffusion", DIFFUSION_SECTIONS, force, log, "train")
     if h is None:
         return
-    context, norms = load_context(cfg, run, seed, resolve_device(cfg.device))
+    context, norms = context_of(cfg, run, seed, resolve_device(cfg.device))
     family, tasks, by_q = train_data(cfg, run)
     plans = plan_arrays(by_q["expert"], norms, cfg.diffusion.horizon, family.obs_dim)
     windows, _ = context_data(cfg, family, by_q, norms)
@@ -101,30 +97,16 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
             save_checkpoint(run.snapshot(seed, "diffusion", step), {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta(snapshot_step=step))
 
         rt = replace(rt, snapshot_every=cfg.snapshot_every, on_snapshot=keep_snapshot)
-        model = _registry().generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
+        model = generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
         final = meta()
         save_checkpoint(ckpt, {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, final)
     log(f"[train] seed {seed}: {final['train_seconds']:.1f}s -> {ckpt}")
 
 
-def window_return_model(cfg: Config, obs_dim: int, act_dim: int) -> WindowReturnModel:
-    """The appendix's U-Net half over an H-step plan window, at the generator's width."""
-    return WindowReturnModel(cfg.diffusion.horizon, obs_dim + act_dim, cfg.context.z_dim, dim=cfg.diffusion.dim, dim_mults=tuple(cfg.diffusion.dim_mults))
-
-
-def load_window_return(cfg: Config, tensors: dict, obs_dim: int, act_dim: int, device: torch.device) -> WindowReturnModel | None:
-    """The trained window-return model of a `reward_arch = unet` run (None for mlp)."""
-    if cfg.context.reward_arch != "unet":
-        return None
-    model = window_return_model(cfg, obs_dim, act_dim)
-    load_module(model, tensors, "window_reward")
-    return model.to(device).eval()
-
-
 def test_context_source(cfg: Config, family: TaskFamily, planner) -> ContextSource:
     """How the planner gets each test task's z: its true parameters (Ours+GT), or E on the task's
     warm-start data (`eval.context_windows` windows)."""
-    if _registry().encoder_of(cfg).ground_truth:
+    if encoder_of(cfg).ground_truth:
         return lambda warm, gen: gt_contexts(family, [ds.task for ds in warm], cfg.context.z_dim).to(planner.device)
     return lambda warm, gen: infer_contexts(planner.context, warm, planner.norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, gen)
 
@@ -143,9 +125,9 @@ def generator_checkpoint(cfg: Config, run: RunDir, seed: int) -> Path:
 
 
 def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> PlannerAgent:
-    context, norms = load_context(cfg, run, seed, device)
+    context, norms = context_of(cfg, run, seed, device)
     tensors, meta = load_stage_checkpoint(cfg, generator_checkpoint(cfg, run, seed), "diffusion", DIFFUSION_SECTIONS)
-    planner = _registry().generator_of(cfg).planner(cfg, tensors, meta, context, norms, device)
+    planner = generator_of(cfg).planner(cfg, tensors, meta, context, norms, device)
     return PlannerAgent(planner, test_context_source(cfg, family_of(cfg), planner))
 
 
@@ -154,5 +136,5 @@ AGENT = AgentSpec(
     sections=DIFFUSION_SECTIONS,
     stages=(("pretrain", pretrain), ("train", train)),
     load=load,
-    method=lambda cfg: _registry().generator_of(cfg).method(cfg),
+    method=lambda cfg: generator_of(cfg).method(cfg),
 )

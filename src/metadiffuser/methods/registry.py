@@ -13,31 +13,44 @@ up here and never compare names themselves.
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import torch
+
 from metadiffuser.config import Config
-from metadiffuser.methods import encoders, generators, planner_agent, prompt_dt_agent, td_agent
-from metadiffuser.methods.specs import AgentSpec, EncoderSpec, GeneratorSpec
+from metadiffuser.context.models import ContextModel
+from metadiffuser.data.normalizer import TrajectoryNormalizers
+from metadiffuser.envs import TaskFamily
+from metadiffuser.evaluation.agent import Agent
+from metadiffuser.methods import planner_agent, prompt_dt_agent, td_agent
+from metadiffuser.methods.components import ENCODERS, GENERATORS, context_of, encoder_of, generator_of, lookup
+from metadiffuser.methods.specs import AgentSpec
+from metadiffuser.runs import RunDir, family_of, load_config
+from metadiffuser.runtime import resolve_device
+
+__all__ = ["AGENTS", "ENCODERS", "GENERATORS", "agent_of", "encoder_of", "generator_of", "load_agent", "method_name", "open_run"]
 
 AGENTS: dict[str, AgentSpec] = {spec.name: spec for spec in (planner_agent.AGENT, prompt_dt_agent.AGENT, td_agent.FOCAL, td_agent.CORRO)}
-GENERATORS: dict[str, GeneratorSpec] = {spec.name: spec for spec in (generators.DIFFUSION, generators.CVAE)}
-ENCODERS: dict[str, EncoderSpec] = {spec.name: spec for spec in (encoders.LEARNED, encoders.CORRO, encoders.FOCAL, encoders.GROUND_TRUTH)}
-
-
-def _lookup(table: dict, kind: str, name: str):
-    if name not in table:
-        raise ValueError(f"unknown {kind} {name!r}; known: {', '.join(sorted(table))}")
-    return table[name]
 
 
 def agent_of(cfg: Config) -> AgentSpec:
-    return _lookup(AGENTS, "agent", cfg.agent)
+    return lookup(AGENTS, "agent", cfg.agent)
 
 
-def generator_of(cfg: Config) -> GeneratorSpec:
-    return _lookup(GENERATORS, "diffusion.generator", cfg.diffusion.generator)
+def load_agent(cfg: Config, run: RunDir, seed: int, device: torch.device) -> Agent:
+    """What `evaluate` rolls out, built by the config's agent entry."""
+    agent: Agent = agent_of(cfg).load(cfg, run, seed, device)
+    return agent
 
 
-def encoder_of(cfg: Config) -> EncoderSpec:
-    return _lookup(ENCODERS, "context.encoder", cfg.context.encoder)
+def open_run(path: Path, seed: int, device: str = "cpu", context: str = "context") -> tuple[RunDir, Config, TaskFamily, ContextModel, TrajectoryNormalizers]:
+    """(run, config, family, context model, normalisers) of an existing run: what tools that
+    inspect a trained run (bench/) start from; `context` names the checkpoint (a TD agent's
+    encoder is `<agent>_context`)."""
+    run = RunDir(path)
+    cfg = td_agent.context_config(load_config(run), context)  # a TD agent's encoder was trained with the agent's own encoder
+    model, norms = context_of(cfg, run, seed, resolve_device(device), name=context)
+    return run, cfg, family_of(cfg), model, norms
 
 
 def method_name(cfg: Config) -> str:

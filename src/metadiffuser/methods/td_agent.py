@@ -28,7 +28,8 @@ from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import Normalizer, TrajectoryNormalizers
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.evaluation.rollout import infer_contexts
-from metadiffuser.loading import context_data, load_context, train_data
+from metadiffuser.loading import context_data, train_data
+from metadiffuser.methods.components import context_of
 from metadiffuser.methods.planner_agent import pretrain_to
 from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.runs import RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
@@ -116,7 +117,7 @@ def _spec(name: str) -> AgentSpec:
         h = hash_if_pending(cfg, ckpt, name, SECTIONS, force, log, "train")
         if h is None:
             return
-        context, norms = load_context(cfg, run, seed, resolve_device(cfg.device), ctx_name)
+        context, norms = context_of(cfg, run, seed, resolve_device(cfg.device), ctx_name)
         family, tasks, by_q = train_data(cfg, run)
         windows, _ = context_data(cfg, family, by_q, norms)
         gen = seed_everything(seed + 3)
@@ -131,7 +132,7 @@ def _spec(name: str) -> AgentSpec:
 
     def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> TDAgent:
         cfg = agent_config(cfg, encoder)
-        context, _ = load_context(cfg, run, seed, device, ctx_name)
+        context, _ = context_of(cfg, run, seed, device, ctx_name)
         tensors, meta = load_stage_checkpoint(cfg, run.ckpt(seed, name), name, SECTIONS)
         policy = TanhGaussianPolicy(meta["obs_dim"], meta["act_dim"], cfg.context.z_dim, cfg.td.hidden, cfg.td.layers)
         load_module(policy, tensors, "policy")

@@ -1,8 +1,14 @@
-"""The SAC expert's actor as a plain module: what is shipped and what collects the data.
+"""The shipped expert policies of the MuJoCo families: the Oracle and the source of their data.
 
-Stable-baselines3's actor is an MLP trunk, a mean head and a log-std head; its deterministic
-action is tanh(mean). Only these weights are kept (safetensors), so loading a shipped expert
-needs neither SB3 nor pickle.
+A SAC expert's actor as a plain module (stable-baselines3's is an MLP trunk, a mean head and a log-std
+head; its deterministic action is tanh(mean)). Only these weights are kept (safetensors + JSON), so a
+task family loads its expert with neither SB3 nor pickle. Where they live:
+
+    src/metadiffuser/experts/weights/<family>/expert.safetensors (+ .json)
+    src/metadiffuser/experts/weights/<family>/medium.safetensors (+ .json)
+
+They are produced by `metadiffuser expert train` + `metadiffuser expert export` (metadiffuser.experts),
+which sits above the task families and writes what this module reads.
 """
 
 from __future__ import annotations
@@ -67,3 +73,22 @@ def load_actor(path: Path, family: str | None = None) -> tuple[SquashedGaussianA
     actor = SquashedGaussianActor(meta["in_dim"], meta["act_dim"], tuple(meta["hidden"]))
     actor.load_state_dict(tensors)
     return actor.eval(), meta
+
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "experts" / "weights"  # package data
+ROLES = ("expert", "medium")
+
+
+def shipped_path(family: str, role: str, root: Path | None = None) -> Path:
+    if role not in ROLES:
+        raise ValueError(f"unknown expert role {role!r}; choose from {ROLES}")
+    return Path(root or WEIGHTS_DIR) / family / f"{role}.safetensors"
+
+
+def load_shipped_actor(family: str, role: str, root: Path | None = None) -> SquashedGaussianActor:
+    path = shipped_path(family, role, root)
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no shipped {role} policy for {family} at {path}; train one with "
+            f"`metadiffuser expert train --env {family}` and `metadiffuser expert export --env {family}`"
+        )
+    return load_actor(path, family)[0]
