@@ -121,6 +121,11 @@ MUJOCO_CPU = {
     "diffusion.z_windows": 16,
     "eval.episodes_per_task": 3,
     "eval.context_windows": 64,
+    # deterministic DDIM, 10 of K = 20 steps: as good as DDPM or better on every MuJoCo family at under half
+    # the evaluation cost (Cheetah-Vel, 3 seeds: -40.7 against -46.9 at 0.85-1.16 s per batched env step
+    # against 2.3-2.5; Ant-Dir seed 0: 315.6 against 314.7 at 2.6 s against 4.1; docs/results/planner-cost.md)
+    "planner.solver": "ddim",
+    "planner.sample_steps": 10,
 }
 FEW_TASKS_CPU = {"data.episodes_per_task": 100}  # Cheetah-Dir's two tasks
 # Meta-World ML1 on 2 CPU cores: 500-step episodes of a 39-D robot, 50 train goals. Few episodes per
@@ -134,6 +139,10 @@ METAWORLD_CPU = {
     "context.steps": 4000,
     "diffusion.steps": 15_000,
     "eval.episodes_per_task": 2,
+    # stochastic sampling: deterministic DDIM fails on Meta-World push even on a training goal where DDPM
+    # succeeds (docs/results/metaworld.md)
+    "planner.solver": "ddpm",
+    "planner.sample_steps": None,
 }
 
 PAPER = {
