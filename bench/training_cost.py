@@ -3,7 +3,8 @@
 Each recipe is a run directory trained with `--snapshot-every N` (same data and context model as the
 others: copy `data/` and `seed_<s>/context.*` from one run, then `metadiffuser train` with the recipe's
 flags). Every kept snapshot is evaluated (through `return_vs_steps.py`'s tagged evaluations, so finished
-ones are read back) and placed at the diffusion stage's training core-seconds when it was kept:
+ones are read back) and placed at the diffusion stage's training core-seconds when it was kept (a recipe
+without a seed's snapshots is shown with the seeds it has; the curve is the mean over them):
 `train_seconds` of the snapshot's metadata x the run's torch threads. Writes OUT.csv (recipe, seed, step,
 train_core_seconds, return, ...), OUT.md (the table, each recipe's settings that differ from the first
 recipe's, the code revision) and OUT.png (mean return over seeds against core-seconds, one curve per recipe):
@@ -44,11 +45,11 @@ def core_seconds(run: RunDir, seed: int, step: int) -> float:
 
 def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label: str, extra: list[str]) -> list[dict]:
     rows = []
-    for seed in seeds:
-        steps = run.snapshots(seed, "diffusion")
-        if not steps:
-            raise SystemExit(f"recipe {name}: no snapshots for seed {seed} in {run.root}; train it with --snapshot-every N")
-        for step in steps:
+    trained = [s for s in seeds if run.snapshots(s, "diffusion")]
+    if not trained:
+        raise SystemExit(f"recipe {name}: no snapshots for seeds {seeds} in {run.root}; train it with --snapshot-every N")
+    for seed in trained:  # a recipe may have fewer seeds than asked for: the table's seed column says which
+        for step in run.snapshots(seed, "diffusion"):
             records, _ = evaluate_snapshot(run.root, seed, step, warm, label, extra)
             secs = core_seconds(run, seed, step)
             for r in records:
@@ -77,7 +78,8 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
         steps = sorted({r["step"] for r in mine})
         x = [np.mean([r["train_core_seconds"] for r in mine if r["step"] == s]) / 3600 for s in steps]
         y = [np.mean([r["return"] for r in mine if r["step"] == s]) for s in steps]
-        ax.plot(x, y, marker="o", label=name)
+        n_seeds = len({r["seed"] for r in mine})
+        ax.plot(x, y, marker="o", label=f"{name} ({n_seeds} seed{'s' if n_seeds > 1 else ''})")
     ax.axhline(rows[0]["oracle"], color="k", ls="--", lw=1, label="our Oracle")
     ax.set_xlabel("diffusion training core-hours")
     ax.set_ylabel("mean test return")
