@@ -25,11 +25,18 @@ from metadiffuser.runs import RunDir
 
 
 def evaluate_snapshot(run: Path, seed: int, step: int, warm: list[str], label: str, extra: list[str]) -> tuple[list[dict], float | None]:
-    """The records of one snapshot's evaluation, and its wall time when it ran now (None: read back)."""
-    tag = f"step{step}" + (f"-{label}" if label else "")
+    """The records of one snapshot's evaluation of `seed`, and its wall time when it ran now (None: read back).
+    A results file is read back only for the records of this seed: `step<N>[-<label>]` holds the seed first
+    evaluated under it, other seeds go to `step<N>[-<label>]-seed<S>` (one tag per seed, so none overwrites another)."""
+    base = f"step{step}" + (f"-{label}" if label else "")
+    for tag in (base, f"{base}-seed{seed}"):
+        path = run / f"results-{tag}.json"
+        if path.exists():
+            mine = [r for r in json.loads(path.read_text()) if r.get("seed") == seed]
+            if mine:
+                return mine, None
+    tag = base if not (run / f"results-{base}.json").exists() else f"{base}-seed{seed}"
     results = run / f"results-{tag}.json"
-    if results.exists():
-        return json.loads(results.read_text()), None
     t0 = time.time()
     args = ["evaluate", "--out", str(run), "--seeds", str(seed), "--tag", tag, "--eval.snapshot", str(step), "--eval.warm-starts", *warm, "--quiet", *extra]
     with contextlib.redirect_stdout(sys.stderr):  # the evaluation's own report; stdout keeps this table
