@@ -2,13 +2,13 @@
 
     agent              planner (MetaDiffuser & co., methods/planner_agent.py), prompt-dt,
                        focal, corro (the TD baselines, methods/td_agent.py)
-    diffusion.generator  diffusion, cvae (CVAE-Planner)           methods/generators.py
-    context.encoder    learned, corro (Ours+CORRO), focal, gt (Ours+GT)  methods/encoders.py
+    diffusion.generator  diffusion, cvae (CVAE-Planner)           methods/generators.py  } listed in
+    context.encoder    learned, corro (Ours+CORRO), focal, gt (Ours+GT)  methods/encoders.py  } methods/components.py
 
 Adding an agent: write its module (training stages, a loader returning an evaluation.agent.Agent,
 an AgentSpec) and add one line to AGENTS; its name must also join the `agent` Literal in config.py
-(tests/test_registry.py checks that both agree). The pipeline, the CLI and evaluation look methods
-up here and never compare names themselves.
+(tests/test_registry.py checks that both agree). The pipeline and the CLI look methods up here and
+never compare names themselves; evaluation is handed what it needs (the agent, its config sections).
 """
 
 from __future__ import annotations
