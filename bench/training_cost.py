@@ -37,21 +37,21 @@ from metadiffuser.runs import RunDir, load_config  # noqa: E402
 COLUMNS = ("recipe", "seed", "step", "train_core_seconds", "return", "std", "oracle", "fraction_of_oracle", "warm_start")
 
 
-def core_seconds(run: RunDir, seed: int, step: int) -> float:
+def core_seconds(run: RunDir, seed: int, step: int, threads: int) -> float:
     """Training core-seconds of the diffusion stage when the step-`step` snapshot was kept."""
-    threads = load_config(run).threads or os.cpu_count() or 1
     return float(read_meta(run.snapshot(seed, "diffusion", step))["train_seconds"]) * threads
 
 
 def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label: str, extra: list[str]) -> list[dict]:
     rows = []
+    threads = load_config(run).threads or os.cpu_count() or 1
     trained = [s for s in seeds if run.snapshots(s, "diffusion")]
     if not trained:
         raise SystemExit(f"recipe {name}: no snapshots for seeds {seeds} in {run.root}; train it with --snapshot-every N")
     for seed in trained:  # a recipe may have fewer seeds than asked for: the table's seed column says which
         for step in run.snapshots(seed, "diffusion"):
             records, _ = evaluate_snapshot(run.root, seed, step, warm, label, extra)
-            secs = core_seconds(run, seed, step)
+            secs = core_seconds(run, seed, step, threads)
             for r in records:
                 frac = fraction_of_oracle(r["mean_return"], r["oracle_return"])
                 rows.append({"recipe": name, "seed": seed, "step": step, "train_core_seconds": round(secs, 1), "return": round(r["mean_return"], 3),
@@ -67,10 +67,7 @@ def settings_diff(base: dict, other: dict) -> str:
 
 
 def plot(rows: list[dict], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from metadiffuser.visualization.figures import plt, save
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for name in dict.fromkeys(r["recipe"] for r in rows):
@@ -86,9 +83,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main() -> None:

@@ -34,15 +34,15 @@ class Benchmark:
     experiment: str  # main | warm-start
     ours: str
     baselines: tuple[str, ...]
-    oracle: str | None
+    paper_has_oracle: bool  # the paper's Table 1 Oracle; its Meta-World table has none
 
     @property
     def file(self) -> str:
         return f"{self.experiment}-{self.env}.csv"
 
 
-BENCHMARKS: tuple[Benchmark, ...] = tuple(Benchmark(e, "main", "MetaDiffuser", MAIN_BASELINES, "Oracle") for e in ENVS) + tuple(
-    Benchmark(e, "warm-start", "MetaDiffuser expert", ("Prompt-DT expert",), None) for e in METAWORLD
+BENCHMARKS: tuple[Benchmark, ...] = tuple(Benchmark(e, "main", "MetaDiffuser", MAIN_BASELINES, True) for e in ENVS) + tuple(
+    Benchmark(e, "warm-start", "MetaDiffuser expert", ("Prompt-DT expert",), False) for e in METAWORLD
 )
 
 
@@ -60,8 +60,7 @@ def read_table(path: Path) -> dict[str, Cell]:
         rows = list(csv.DictReader(fh))
     out = {}
     for r in rows:
-        succ = r.get("success_rate")
-        out[r["column"]] = Cell(float(r["mean_return"]), float(r["seed_std"]), int(r["seeds"]), float(succ) if succ not in (None, "", "nan") else None)
+        out[r["column"]] = Cell(float(r["mean_return"]), float(r["seed_std"]), int(r["seeds"]), _float(r.get("success_rate")))
         if r["column"] != "Oracle" and "oracle_return" in r and "Oracle" not in out:
             out["Oracle"] = Cell(float(r["oracle_return"]), 0.0, int(r["seeds"]), _float(r.get("oracle_success_rate")))
     return out
@@ -113,9 +112,11 @@ def benchmark_row(b: Benchmark, table: dict[str, Cell]) -> Row:
     means = {c: cell.mean for c, cell in table.items()}
     claims = [c for c in EXPERIMENTS[b.experiment].claims if set(c.a) | set(c.b) <= set(means)]
     held = sum(c.check(means)[0] for c in claims)
+    paper_best = paper_base.get(paper_best_name) if paper_best_name else None
+    paper_oracle = paper_value("main", b.env, "Oracle") if b.paper_has_oracle else None
     return Row(
         b, table[b.ours], best_name, table[best_name], table.get("Oracle"), paper_value(b.experiment, b.env, b.ours),
-        paper_best_name, paper_base.get(paper_best_name) if paper_best_name else None, paper_value("main", b.env, "Oracle") if b.oracle else None, held, len(claims), table,
+        paper_best_name, paper_best, paper_oracle, held, len(claims), table,
     )
 
 
@@ -208,11 +209,6 @@ def write_summary(results: Path) -> str:
     write_csv(rows, results / "summary.csv")
     plot(rows, results / "summary.png")
     return text
-
-
-def readme_block(text: str) -> str:
-    """The README's generated block around the summary's Markdown."""
-    return f"{START}\n{text}\n{END}"
 
 
 def readme_summary(readme: str) -> str:

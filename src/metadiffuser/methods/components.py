@@ -9,8 +9,6 @@ importing the registry that lists them (no import loop).
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 
 from metadiffuser.config import Config
@@ -39,6 +37,6 @@ def encoder_of(cfg: Config) -> EncoderSpec:
     return lookup(ENCODERS, "context.encoder", cfg.context.encoder)
 
 
-def context_of(cfg: Config, run: RunDir | Path, seed: int, device: torch.device, name: str = "context") -> tuple[ContextModel, TrajectoryNormalizers]:
+def context_of(cfg: Config, run: RunDir, seed: int, device: torch.device, name: str = "context") -> tuple[ContextModel, TrajectoryNormalizers]:
     """The run's context model `seed_<s>/<name>.safetensors`, built with the config's encoder."""
-    return load_context(cfg, RunDir(run) if not isinstance(run, RunDir) else run, seed, device, encoder_of(cfg).build, name)
+    return load_context(cfg, run, seed, device, encoder_of(cfg).build, name)
