@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from metadiffuser.context.corro import CorroEncoder, RelabelModel, corro_losses, info_nce, other_tasks
+from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, corro_losses, info_nce, other_tasks
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import pretrain_context
 from metadiffuser.data.prepare import Ragged
@@ -48,6 +48,73 @@ def test_negatives_share_the_anchors_state_action():
     assert neg.shape == (4, 5, 7)
     assert torch.equal(neg[..., :4], tr[:, :1, :4].expand(-1, 5, -1))  # same (s, a) as the anchor
     assert out["nce"] > 0 and out["relabel"] > 0
+
+
+def _spy_embed(enc: CorroEncoder) -> list[torch.Tensor]:
+    """Every batch the encoder embeds, in call order (anchor, positive, negatives)."""
+    seen: list[torch.Tensor] = []
+    orig = enc.embed
+
+    def spy(x):
+        seen.append(x)
+        return orig(x)
+
+    enc.embed = spy  # type: ignore[method-assign]
+    return seen
+
+
+def test_cvae_negatives_share_the_anchor_set_and_one_latent_per_set():
+    """Sets of 3: anchor = rows 0-2, positive = rows 3-5; each negative set keeps the anchor set's
+    (s, a), and its (r, s') come from one prior latent: decoding the set with any one member's
+    latent reproduces the whole set only if they share it (checked through a decoder that returns
+    the latent itself)."""
+    torch.manual_seed(0)
+    o, a, m, n = 2, 2, 3, 4
+    enc, cvae = CorroEncoder(2 * o + a + 1, 1, 8, 16), PooledCVAE(o, a, hidden=16, latent=1 + o)
+    cvae.decode = lambda s, act, z: (z[..., 0], s + z[..., 1:])  # type: ignore[method-assign]
+    seen = _spy_embed(enc)
+    tr = torch.randn(5, 2 * m, 2 * o + a + 1)
+    out = corro_losses(enc, cvae, torch.tensor([0, 1, 2, 0, 1]), tr, 3, n, 0.1, torch.Generator().manual_seed(0), set_size=m)
+    q, k, neg = seen
+    assert torch.equal(q, tr[:, :m]) and torch.equal(k, tr[:, m : 2 * m])
+    assert neg.shape == (5, n, m, 2 * o + a + 1)
+    assert torch.equal(neg[..., : o + a], tr[:, None, :m, : o + a].expand(-1, n, -1, -1))
+    r_neg = neg[..., o + a]
+    assert torch.equal(r_neg, r_neg[:, :, :1].expand(-1, -1, m))  # one latent (here: one reward) per set
+    assert not torch.equal(r_neg[:, 0], r_neg[:, 1])  # a fresh latent per negative
+    assert out["nce"] > 0 and torch.isfinite(out["relabel"])
+
+
+def test_pooled_anchors_are_other_rows_relabelled_under_the_own_task():
+    torch.manual_seed(0)
+    o, a = 2, 2
+    enc, rel = CorroEncoder(2 * o + a + 1, 1, 8, 16), RelabelModel(o, a, 4, 16)
+    seen = _spy_embed(enc)
+    tr, tasks = torch.randn(6, 2, 2 * o + a + 1), torch.tensor([0, 1, 2, 3, 0, 1])
+    corro_losses(enc, rel, tasks, tr, 4, 3, 0.1, torch.Generator().manual_seed(0), anchor="pooled")
+    q = seen[0]
+    src = torch.randperm(6, generator=torch.Generator().manual_seed(0))  # the loss's first draw
+    assert torch.equal(q[:, : o + a], tr[src, 0, : o + a])
+    with torch.no_grad():
+        r, s2 = rel(q[:, :o], q[:, o : o + a], tasks)
+    assert torch.allclose(q[:, o + a], r) and torch.allclose(q[:, o + a + 1 :], s2)
+    with pytest.raises(ValueError, match="task-model relabeller"):
+        corro_losses(enc, PooledCVAE(o, a), tasks, tr, 4, 3, 0.1, torch.Generator(), anchor="pooled")
+    with pytest.raises(ValueError, match="at least 4 per task"):
+        corro_losses(enc, rel, tasks, tr, 4, 3, 0.1, torch.Generator(), set_size=2)
+
+
+def test_cvae_kl_closed_form():
+    """At mean 0, log-variance 0 the KL term is 0: the loss is the reconstruction error alone."""
+    cvae = PooledCVAE(2, 1, hidden=8, latent=3)
+    for p in cvae.enc.parameters():
+        torch.nn.init.zeros_(p)
+    s, act, r, s2 = torch.randn(10, 2), torch.randn(10, 1), torch.randn(10), torch.randn(10, 2)
+    g = torch.Generator().manual_seed(0)
+    z = torch.randn((10, 3), generator=torch.Generator().manual_seed(0))
+    r_hat, s_hat = cvae.decode(s, act, z)
+    want = (r_hat - r).pow(2).mean() + (s_hat - s2).pow(2).mean()
+    assert torch.allclose(cvae.loss(s, act, r, s2, g), want, atol=1e-6)
 
 
 def test_encoder_interface_and_unit_norm():

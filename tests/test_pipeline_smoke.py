@@ -159,17 +159,23 @@ def test_snapshots_of_the_generator_are_kept_and_evaluated(tmp_path, capsys):
     assert kept == ["diffusion-20.safetensors", "diffusion-40.safetensors", "diffusion-60.safetensors"]
     final, _ = load_checkpoint(out / "seed_0" / "diffusion.safetensors", "diffusion")
     last, meta = load_checkpoint(out / "seed_0" / "snapshots" / "diffusion-60.safetensors", "diffusion")
-    assert meta["snapshot_step"] == 60 and final.keys() == last.keys() and all(torch.equal(final[k], last[k]) for k in final)
+    assert meta["snapshot_step"] == 60 and all(torch.equal(final[k], last[k]) for k in final)
+    raw = {k for k in last if k.startswith("raw.")}  # beside the EMA, each snapshot keeps the raw weights
+    assert set(last) == set(final) | raw and {"ema." + k[4:] for k in raw} == {k for k in final if k.startswith("ema.")}
     early, _ = load_checkpoint(out / "seed_0" / "snapshots" / "diffusion-20.safetensors", "diffusion")
     assert not all(torch.equal(final[k], early[k]) for k in final if k.startswith("ema."))
 
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "step20", "--eval.snapshot", "20"]) == 0
     rec = json.loads((out / "results-step20.json").read_text())[0]
     assert rec["snapshot_step"] == 20 and rec["mean_return"] != json.loads((out / "results.json").read_text())[0]["mean_return"]
+    assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "step20-raw", "--eval.snapshot", "20", "--eval.weights", "raw"]) == 0
+    assert json.loads((out / "results-step20-raw.json").read_text())[0]["weights"] == "raw"
     capsys.readouterr()
     assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "step30", "--eval.snapshot", "30"]) == 2
     err = capsys.readouterr().err
     assert "no plan-generator snapshot at step 30" in err and "20, 40, 60" in err
+    assert main(["evaluate", "--out", str(out), "--quiet", "--tag", "raw", "--eval.weights", "raw"]) == 2
+    assert "holds no raw weights" in capsys.readouterr().err
 
 
 def test_hidden_observation_dims_are_invisible_to_the_stored_encoder(tmp_path):

@@ -84,3 +84,18 @@ def test_recipe_fields_at_their_neutral_values_leave_old_hashes_alone():
     assert "lr_schedule" not in cfg.section("diffusion")
     other = with_overrides(cfg, {"diffusion.lr_schedule": "cosine"})
     assert other.section_hash("diffusion") != cfg.section_hash("diffusion")
+
+
+def test_raw_weights_take_the_planners_prefix():
+    """--eval.weights raw plans with a snapshot's raw iterate under the `ema` prefix the planner
+    reads; everything else in the file (normalisers, J's model) stays; EMA leaves it untouched."""
+    from pathlib import Path
+
+    from metadiffuser.methods.planner_agent import planning_weights
+
+    one, two, three = torch.ones(1), 2 * torch.ones(1), 3 * torch.ones(1)
+    tensors = {"ema.w": one, "raw.w": two, "norm.obs.mean": three}
+    assert planning_weights(tensors, "ema", Path("x")) is tensors
+    assert planning_weights(tensors, "raw", Path("x")) == {"ema.w": two, "norm.obs.mean": three}
+    with pytest.raises(ValueError, match="holds no raw weights"):
+        planning_weights({"ema.w": one}, "raw", Path("x"))

@@ -25,7 +25,7 @@ LATE_FIELDS: dict[str, dict] = {
     "data": {"experts_dir": ""},
     "context": {
         "encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1,
-        "reward_arch": "mlp", "hidden_obs": (),
+        "reward_arch": "mlp", "hidden_obs": (), "corro_relabel": "task-model", "corro_anchor": "real", "corro_set_size": 1,
     },
     "diffusion": {
         "generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1,
@@ -65,6 +65,14 @@ class ContextConfig:
     lr: float = 1e-3  # the paper's 2e-4 is for its 1000 epochs; the cpu budget needs faster steps
     corro_negatives: int = 16  # encoder = corro: relabelled negatives per anchor
     corro_temperature: float = 0.1
+    # encoder = corro: what gives the negatives their (r, s'): task-model, M(s, a, task) over the training
+    # tasks; cvae, CORRO's own default, a conditional VAE of (r, s') given (s, a) over the pooled data of
+    # all tasks, sampled from its prior (one latent per set). Either learns beside the encoder.
+    corro_relabel: Literal["task-model", "cvae"] = "task-model"
+    # real: anchor and positive are the task's recorded transitions (CORRO); pooled: another task's
+    # (s, a) relabelled under the task (task-model only), so the reward's level cannot tell them apart
+    corro_anchor: Literal["real", "pooled"] = "real"
+    corro_set_size: int = 1  # transitions per anchor / positive / negative, embeddings averaged (CORRO: 1)
     # the return model J(x, z) the dual guide climbs and candidates are ranked by: mlp, sum_t R(s_t, a_t, z)
     # (R as trained in eq. 1); unet, the appendix's U-Net down-sampling half over the whole plan window,
     # fit to window returns on the z bank (trained with the plan generator, stored in its checkpoint)
@@ -153,6 +161,19 @@ class EvalConfig:
     # evaluate the plan generator as it was after this many training steps (a snapshot that a run
     # with `snapshot_every` kept); 0: the finished one
     snapshot: int = 0
+    # which of a snapshot's weights plan: the EMA's (what the finished checkpoint keeps), or the raw
+    # optimiser iterate beside it (snapshots keep both), to see what the average buys a short run
+    weights: Literal["ema", "raw"] = "ema"
+
+
+# Eval fields added after evaluations were cached, with the value that reproduces the code before them.
+EVAL_ADDED_FIELDS: dict[str, object] = {"weights": "ema"}
+
+
+def eval_identity(eval_section: dict) -> dict:
+    """An eval section (as JSON) without the warm starts (each is keyed on its own) and without the
+    added fields at their EVAL_ADDED_FIELDS value, so older cached evaluations stay valid."""
+    return {k: v for k, v in eval_section.items() if k != "warm_starts" and not (k in EVAL_ADDED_FIELDS and v == EVAL_ADDED_FIELDS[k])}
 
 
 @dataclass(frozen=True)

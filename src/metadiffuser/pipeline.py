@@ -48,9 +48,7 @@ def collect(cfg: Config, run: RunDir, force: bool = False, log=print, progress: 
     train, test = family.train_tasks(), family.test_tasks()
     t0 = time.time()
     policies, calib = make_behaviour_policies(family, train, cfg.data, seed=cfg.data.seed)
-    jobs = [(t, q, cfg.data.episodes_per_task) for t in train for q in QUALITIES] + [
-        (t, q, cfg.data.warm_start_episodes) for t in test for q in QUALITIES
-    ]
+    jobs = [(t, q, cfg.data.episodes_per_task) for t in train for q in QUALITIES] + [(t, q, cfg.data.warm_start_episodes) for t in test for q in QUALITIES]
     args = [(family, task, q, policies[q], n, cfg.data.seed + 100 * task.index + QUALITIES.index(q)) for task, q, n in jobs]
     datasets = _map_jobs(_collect_job, args, cfg.workers, desc="collect", progress=progress)
     save_collection(run.data, family, datasets, settings, extra={"calibration": calib})
@@ -142,9 +140,11 @@ def _evaluate_one_seed(cfg: Config, run: RunDir, seed: int, tag: str, shared: _M
             gen = seed_everything(10_000 + 1000 * seed + QUALITIES.index(q))
             succ = np.zeros((len(shared.test), E), dtype=bool)
             rets, ms = meta_test(shared.family, agent, shared.warm[q], E, seed, gen, desc=f"eval seed {seed} {q}" if progress else None, success=succ)
-            extra = {"success_rate": float(succ.mean()), "oracle_success_rate": float(oracle_success.mean())} if shared.family.reports_success else {}
+            extra: dict[str, object] = {"success_rate": float(succ.mean()), "oracle_success_rate": float(oracle_success.mean())} if shared.family.reports_success else {}
             if cfg.eval.snapshot:
                 extra["snapshot_step"] = cfg.eval.snapshot
+            if cfg.eval.weights != "ema":
+                extra["weights"] = cfg.eval.weights
             rec = make_record(cfg.env, method_name(cfg), q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner), **extra)
             records.append(rec)
             timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms})

@@ -76,24 +76,92 @@ def info_nce(anchor: torch.Tensor, positive: torch.Tensor, negatives: torch.Tens
 
 def corro_losses(
     encoder: CorroEncoder,
-    relabel: RelabelModel,
+    relabel: RelabelModel | PooledCVAE,
     tasks: torch.Tensor,
     tr: torch.Tensor,
     n_tasks: int,
     n_negatives: int,
     temperature: float,
     generator: torch.Generator,
+    anchor: str = "real",
+    set_size: int = 1,
 ) -> dict[str, torch.Tensor]:
-    """tr [B, M >= 2, D] normalised transitions of task tasks[b]; transition 0 is the anchor,
-    1 its positive. The relabelling model learns from all M; the negatives it makes are
-    detached so the contrastive loss never trains it to make them easy."""
+    """tr [B, M >= 2 set_size, D] normalised transitions of task tasks[b]. The anchor is the first
+    `set_size` of them, the positive the next `set_size` (CORRO: one each; with more, their
+    embeddings are averaged, as a context's are). The negatives are the anchor's (s, a) with the
+    (r, s') the relabeller gives under other tasks (or a prior sample, one per set). With
+    anchor = "pooled" the anchor's and positive's (s, a) are another batch row's, relabelled under
+    the row's task: the reward's level then cannot tell the anchor from its negatives. The
+    relabeller learns from all M; what it makes is detached, so the contrastive loss never trains
+    it to make negatives easy."""
+    m = set_size
+    if tr.shape[1] < 2 * m:
+        raise ValueError(f"CORRO with sets of {m} transitions needs at least {2 * m} per task in a batch (context.targets_per_task), got {tr.shape[1]}")
     o, a_dim = relabel.obs_dim, relabel.act_dim
     s, a, r, s2 = tr[..., :o], tr[..., o : o + a_dim], tr[..., o + a_dim], tr[..., o + a_dim + 1 :]
-    relabel_loss = relabel.loss(s, a, r, s2, tasks[:, None].expand(-1, tr.shape[1]))
+    if isinstance(relabel, RelabelModel):
+        relabel_loss = relabel.loss(s, a, r, s2, tasks[:, None].expand(-1, tr.shape[1]))
+    else:
+        relabel_loss = relabel.loss(s, a, r, s2, generator)
+    q, k = tr[:, :m], tr[:, m : 2 * m]
+    if anchor == "pooled":
+        if not isinstance(relabel, RelabelModel):
+            raise ValueError("CORRO's pooled anchors are relabelled under their task: they need the task-model relabeller (context.corro_relabel task-model)")
+        src = torch.randperm(len(tr), generator=generator).to(tr.device)
+        with torch.no_grad():
+            q, k = (_relabelled(relabel, x[src], tasks[:, None].expand(-1, m)) for x in (q, k))
+    elif anchor != "real":
+        raise ValueError(f"unknown CORRO anchor {anchor!r}; choose real or pooled")
     others = other_tasks(tasks, n_tasks, n_negatives, generator)
-    s0, a0 = s[:, :1].expand(-1, n_negatives, -1), a[:, :1].expand(-1, n_negatives, -1)
+    s0, a0 = q[:, None, :, :o].expand(-1, n_negatives, -1, -1), q[:, None, :, o : o + a_dim].expand(-1, n_negatives, -1, -1)
     with torch.no_grad():
-        r_neg, s2_neg = relabel(s0, a0, others)
-    negatives = torch.cat([s0, a0, r_neg[..., None], s2_neg], -1)
-    nce = info_nce(encoder.embed(tr[:, 0]), encoder.embed(tr[:, 1]), encoder.embed(negatives), temperature)
+        if isinstance(relabel, RelabelModel):
+            r_neg, s2_neg = relabel(s0, a0, others[..., None].expand(-1, -1, m))
+        else:
+            z = torch.randn(len(tr), n_negatives, 1, relabel.latent, generator=generator).to(tr.device)
+            r_neg, s2_neg = relabel.decode(s0, a0, z.expand(-1, -1, m, -1))
+    negatives = torch.cat([s0, a0, r_neg[..., None], s2_neg], -1)  # [B, n, m, D]
+    if m == 1:  # CORRO's single transitions (kept free of a re-normalisation, so its runs reproduce)
+        nce = info_nce(encoder.embed(q[:, 0]), encoder.embed(k[:, 0]), encoder.embed(negatives[:, :, 0]), temperature)
+    else:
+        q_z, k_z, neg_z = (F.normalize(encoder.embed(x).mean(-2), dim=-1) for x in (q, k, negatives))
+        nce = info_nce(q_z, k_z, neg_z, temperature)
     return {"nce": nce, "relabel": relabel_loss}
+
+
+def _relabelled(relabel: RelabelModel, tr: torch.Tensor, tasks: torch.Tensor) -> torch.Tensor:
+    """Rows tr [..., D] with their (r, s') replaced by the relabeller's under `tasks` [...]."""
+    o, a_dim = relabel.obs_dim, relabel.act_dim
+    s, a = tr[..., :o], tr[..., o : o + a_dim]
+    r, s2 = relabel(s, a, tasks)
+    return torch.cat([s, a, r[..., None], s2], -1)
+
+
+class PooledCVAE(nn.Module):
+    """CORRO's default negative generator: a conditional VAE of (r, s') given (s, a), fit on the
+    pooled transitions of all training tasks and frozen. Which task a transition came from is
+    not an input, so its latent has to carry it; sampled from the prior N(0, I), the decoder
+    gives what (s, a) leads to under *some* training task (CORRO: hidden 64, one layer, latent 5,
+    KL weight 0.2, on raw transitions)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 64, layers: int = 1, latent: int = 5):
+        super().__init__()
+        self.obs_dim, self.act_dim, self.latent = obs_dim, act_dim, latent
+        self.enc = MLP(2 * obs_dim + act_dim + 1, 2 * latent, hidden=hidden, layers=layers)
+        self.dec = MLP(obs_dim + act_dim + latent, 1 + obs_dim, hidden=hidden, layers=layers)
+
+    def decode(self, s: torch.Tensor, a: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.dec(torch.cat([s, a, z], -1))
+        return out[..., 0], s + out[..., 1:]
+
+    def loss(self, s, a, r, s_next, generator: torch.Generator | None = None, kl_weight: float = 0.2) -> torch.Tensor:
+        mean, logvar = self.enc(torch.cat([s, a, r[..., None], s_next], -1)).chunk(2, -1)
+        z = mean + torch.randn(mean.shape, generator=generator).to(mean.device) * (0.5 * logvar).exp()
+        r_hat, s_hat = self.decode(s, a, z)
+        kl = -0.5 * (1 + logvar - mean.pow(2) - logvar.exp()).sum(-1).mean()
+        return (r_hat - r).pow(2).mean() + (s_hat - s_next).pow(2).mean() + kl_weight * kl
+
+    def sample(self, s: torch.Tensor, a: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(r, s') for each (s, a) under a latent drawn from the prior."""
+        z = torch.randn(*s.shape[:-1], self.latent, generator=generator).to(s.device)
+        return self.decode(s, a, z)

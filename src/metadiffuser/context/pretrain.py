@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from metadiffuser.config import ContextConfig
-from metadiffuser.context.corro import CorroEncoder, RelabelModel, corro_losses
+from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, corro_losses
 from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.prepare import Ragged
@@ -49,7 +49,11 @@ def pretrain_context(
         if not isinstance(model.encoder, CorroEncoder):
             raise ValueError(f"contrastive pretraining needs a CorroEncoder (per-transition embeddings), got {type(model.encoder).__name__}")
         corro = model.encoder
-        modules["relabel"] = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden).to(device)
+        if 2 * cfg.corro_set_size > cfg.targets_per_task:
+            need = 2 * cfg.corro_set_size
+            raise ValueError(f"context.corro_set_size {cfg.corro_set_size} needs context.targets_per_task >= {need} (anchor and positive sets), got {cfg.targets_per_task}")
+        relabel = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden) if cfg.corro_relabel == "task-model" else PooledCVAE(obs_dim, act_dim)
+        modules["relabel"] = relabel.to(device)
     if objective == "metric" and not isinstance(model.encoder, FocalEncoder):
         raise ValueError(f"metric pretraining needs a FocalEncoder (per-transition embeddings), got {type(model.encoder).__name__}")
     opt = torch.optim.Adam([p for m in modules.values() for p in m.parameters()], lr=cfg.lr)
@@ -67,7 +71,8 @@ def pretrain_context(
             losses = model.losses_from_z(fixed_z[tasks].to(device), s, a, r, s2)
         elif corro is not None:
             losses = model.losses_from_z(model.encode(w).detach(), s, a, r, s2)
-            extra = corro_losses(corro, modules["relabel"], tasks.to(device), tr, trans.n_tasks, cfg.corro_negatives, cfg.corro_temperature, generator)
+            nce_settings = (cfg.corro_negatives, cfg.corro_temperature, generator, cfg.corro_anchor, cfg.corro_set_size)
+            extra = corro_losses(corro, modules["relabel"], tasks.to(device), tr, trans.n_tasks, *nce_settings)
             losses = {**losses, **extra, "total": losses["total"] + extra["nce"] + extra["relabel"]}
         elif objective == "metric":
             z = model.encode(w)

@@ -17,7 +17,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from metadiffuser.checkpoint import atomic_write_text
-from metadiffuser.config import Config, planner_identity
+from metadiffuser.config import Config, eval_identity, planner_identity
 from metadiffuser.runs import RunDir
 
 FORMAT = 1
@@ -46,7 +46,7 @@ def evaluation_keys(cfg: Config, run: RunDir, seed: int, sections: tuple[str, ..
     common = {
         "format": FORMAT,
         "seed": seed,
-        "eval": {k: v for k, v in asdict(cfg.eval).items() if k != "warm_starts"},
+        "eval": eval_identity(asdict(cfg.eval)),
         "planner": planner_identity(asdict(cfg.planner)),
         "config_hash": cfg.section_hash(*sections),
         "data": file_digest(index) if index.exists() else None,

@@ -57,6 +57,9 @@ def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log
     log(f"[pretrain] seed {seed}: {meta['train_seconds']:.1f}s -> {ckpt}")
 
 
+RAW = "raw"  # prefix of a snapshot's raw (non-EMA) weights
+
+
 def training_z_bank(cfg: Config, family: TaskFamily, tasks: list[Task], context: ContextModel, windows: Ragged, gen: torch.Generator) -> torch.Tensor:
     """[n_train, z_bank, z_dim]: the contexts the generator is trained on."""
     if encoder_of(cfg).ground_truth:
@@ -92,9 +95,10 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
 
         def keep_snapshot(step: int, modules: dict) -> None:
             # what the finished checkpoint would hold at this step: the EMA weights where the trainer keeps
-            # them (diffusion), else its model (CVAE)
+            # them (diffusion), else its model (CVAE); beside an EMA, the raw weights too (eval.weights raw)
             model = modules["ema"] if "ema" in modules else modules["model"]
-            save_checkpoint(run.snapshot(seed, "diffusion", step), {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta(snapshot_step=step))
+            raw = module_tensors(modules["model"], RAW) if "ema" in modules else {}
+            save_checkpoint(run.snapshot(seed, "diffusion", step), {**module_tensors(model, "ema"), **raw, **extra, **norms.state_dict()}, meta(snapshot_step=step))
 
         rt = replace(rt, snapshot_every=cfg.snapshot_every, on_snapshot=keep_snapshot)
         model = generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
@@ -124,9 +128,23 @@ def generator_checkpoint(cfg: Config, run: RunDir, seed: int) -> Path:
     return path
 
 
+def planning_weights(tensors: dict[str, torch.Tensor], weights: str, path: Path) -> dict[str, torch.Tensor]:
+    """The checkpoint's tensors with the chosen weights under the `ema` prefix the planner reads."""
+    if weights == "ema":
+        return tensors
+    raw = {k: v for k, v in tensors.items() if k.startswith(RAW + ".")}
+    if not raw:
+        why = "only the snapshots kept beside an EMA do; the finished checkpoint keeps the EMA's"
+        raise ValueError(f"{path} holds no raw weights ({why}): drop --eval.weights raw or pick --eval.snapshot")
+    rest = {k: v for k, v in tensors.items() if not k.startswith(("ema.", RAW + "."))}
+    return {**rest, **{"ema." + k[len(RAW) + 1 :]: v for k, v in raw.items()}}
+
+
 def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> PlannerAgent:
     context, norms = context_of(cfg, run, seed, device)
-    tensors, meta = load_stage_checkpoint(cfg, generator_checkpoint(cfg, run, seed), "diffusion", DIFFUSION_SECTIONS)
+    path = generator_checkpoint(cfg, run, seed)
+    tensors, meta = load_stage_checkpoint(cfg, path, "diffusion", DIFFUSION_SECTIONS)
+    tensors = planning_weights(tensors, cfg.eval.weights, path)
     planner = generator_of(cfg).planner(cfg, tensors, meta, context, norms, device)
     return PlannerAgent(planner, test_context_source(cfg, family_of(cfg), planner))
 

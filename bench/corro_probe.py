@@ -1,0 +1,268 @@
+"""Does a contrastive (CORRO) task encoder carry the task? Train it alone, probe it linearly.
+
+Trains a per-transition encoder on a run's training-task data by CORRO's InfoNCE alone (or FOCAL's
+distance metric, for reference) and measures what its task means hold: a ridge probe from each
+training task's mean embedding to the task's true parameters, leave one task out (against
+guessing the other tasks' mean), the same probe fit on all training tasks applied to the test
+tasks' expert warm-start data, and the between-task spread of the means over the within-task
+spread of the embeddings (0: collapsed to one z). Only the run's collected data is needed.
+
+The variants are CORRO's choices and ours:
+  --relabel task-model  (ours) M(s, a, task) -> (r, s'), one embedding per training task;
+            cvae        (CORRO's default) a conditional VAE of (r, s') given (s, a) over the
+                        pooled data, sampled from its prior;
+            gt          the simulator's own (r, s') under another task (Point-Robot only).
+  --anchor  real        (CORRO) anchor and positive are recorded transitions of the task;
+            relabelled  anchor and positive are relabelled under the task too;
+            pooled      anchor and positive are (s, a) of any training task relabelled under the
+                        task, so the reward's level no longer tells the anchor's task from the
+                        negatives' (each task's own expert earns the high rewards).
+  --qualities           which data the encoder learns from (CORRO: every quality in the replay buffers).
+
+Usage: python bench/corro_probe.py RUN_DIR [--steps 3000] [--relabel cvae] [--anchor real]
+       [--qualities expert medium random] [--temperature 0.1] [--negatives 16] [--csv FILE]
+(RUN_DIR: any run with collected data, e.g. after `metadiffuser collect --out runs/corro/point-robot`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, info_nce
+from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
+from metadiffuser.data.prepare import fit_normalizers, normalize_transitions
+from metadiffuser.data.storage import load_datasets
+from metadiffuser.data.windows import transitions
+from metadiffuser.envs.point_robot import MAX_STEP, point_robot_reward
+from metadiffuser.runs import RunDir, family_of, load_config
+
+
+def task_rows(run: RunDir, family, tasks, qualities) -> list[np.ndarray]:
+    """Per task, its raw (s, a, r, s') rows over the given data qualities."""
+    per_q = [load_datasets(run.data, family, tasks, q) for q in qualities]
+    return [np.concatenate([transitions(ep) for dss in per_q for ep in dss[i].episodes]) for i in range(len(tasks))]
+
+
+class Relabeller:
+    """(r, s') of normalised (s, a) under other training tasks (or a prior sample), normalised."""
+
+    def __init__(self, kind: str, rows: torch.Tensor, task_of: torch.Tensor, family, tasks, norms, steps: int, gen: torch.Generator):
+        self.kind, self.o, self.a = kind, family.obs_dim, family.act_dim
+        self.norms, self.goals = norms, np.stack([t.params for t in tasks])
+        self.model: RelabelModel | PooledCVAE | None = None
+        if kind == "gt":
+            if family.name != "point-robot":
+                raise ValueError("--relabel gt is implemented for point-robot only")
+            return
+        model = RelabelModel(self.o, self.a, len(tasks)) if kind == "task-model" else PooledCVAE(self.o, self.a)
+        lr = 1e-3 if kind == "task-model" else 3e-4
+        opt = torch.optim.Adam(model.parameters(), lr=lr)
+        s, a, r, s2 = self.split(rows)
+        for _ in range(steps):
+            i = torch.randint(0, len(rows), (256 if kind == "task-model" else 128,), generator=gen)
+            loss = model.loss(s[i], a[i], r[i], s2[i], task_of[i]) if isinstance(model, RelabelModel) else model.loss(s[i], a[i], r[i], s2[i], gen)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        self.model, self.final_loss = model.eval(), float(loss)
+
+    def split(self, tr: torch.Tensor):
+        o, a = self.o, self.a
+        return tr[..., :o], tr[..., o : o + a], tr[..., o + a], tr[..., o + a + 1 :]
+
+    @torch.no_grad()
+    def __call__(self, s: torch.Tensor, a: torch.Tensor, task: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        """s, a [..., dim] normalised, task [...] -> rows [..., D] normalised."""
+        if self.kind == "gt":
+            raw_s, raw_a = self.norms.obs.unnormalize(s.numpy()), self.norms.act.unnormalize(a.numpy())
+            s2 = raw_s + MAX_STEP * np.clip(raw_a, -1.0, 1.0)
+            r = point_robot_reward(s2, self.goals[task.numpy()])
+            raw = np.concatenate([raw_s, raw_a, r[..., None], s2], -1).astype(np.float32)
+            return torch.from_numpy(normalize_transitions(raw, self.norms, self.o, self.a))
+        if isinstance(self.model, RelabelModel):
+            r, s2 = self.model(s, a, task)
+        else:  # one prior latent per set of transitions (dim -2 of a [B, n, m, dim] batch): one task for the set
+            assert isinstance(self.model, PooledCVAE)
+            shape = (*s.shape[:-2], 1, self.model.latent) if s.dim() == 4 else (*s.shape[:-1], self.model.latent)
+            z = torch.randn(shape, generator=gen).expand(*s.shape[:-1], self.model.latent)
+            r, s2 = self.model.decode(s, a, z)
+        return torch.cat([s, a, r[..., None], s2], -1)
+
+
+def ridge(Z: np.ndarray, Y: np.ndarray, lam: float = 1e-3) -> np.ndarray:
+    Zb = np.concatenate([Z, np.ones((len(Z), 1))], 1)
+    return np.linalg.solve(Zb.T @ Zb + lam * np.eye(Zb.shape[1]), Zb.T @ Y)
+
+
+def predict(W: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    return np.concatenate([Z, np.ones((len(Z), 1))], 1) @ W
+
+
+def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], Y: np.ndarray, Yt: np.ndarray, window: int, rng) -> dict[str, float]:
+    """Probes of the mean embedding: over all of a task's rows, leave one training task out (with
+    its baseline: the other tasks' mean), and the same fit applied to the test tasks; over windows
+    of `window` rows (as a context sees them), fit on the training tasks' windows and applied to
+    the test tasks' (with its baseline, the training tasks' mean); and the spread of the task
+    means over the within-task spread of single embeddings (0: collapsed)."""
+    with torch.no_grad():
+        E, Et = [embed(r) for r in train_rows], [embed(r) for r in test_rows]
+    Z, Zt = torch.stack([e.mean(0) for e in E]).numpy(), torch.stack([e.mean(0) for e in Et]).numpy()
+    within = float(np.mean([e.std(0).norm().item() for e in E]))
+    loo, guess = [], []
+    for i in range(len(Z) if len(Z) > 2 else 0):
+        keep = np.arange(len(Z)) != i
+        loo.append(np.linalg.norm(predict(ridge(Z[keep], Y[keep]), Z[i : i + 1])[0] - Y[i]))
+        guess.append(np.linalg.norm(Y[keep].mean(0) - Y[i]))
+
+    def windows(es: list[torch.Tensor], ys: np.ndarray, n: int = 50) -> tuple[np.ndarray, np.ndarray]:
+        zs = [e[rng.choice(len(e), (n, window))].mean(1).numpy() for e in es]
+        return np.concatenate(zs), np.repeat(ys, n, axis=0)
+
+    Zw, Yw = windows(E, Y)
+    Ztw, Ytw = windows(Et, Yt)
+    return {
+        "loo_error": float(np.mean(loo)) if loo else float("nan"),
+        "guess_error": float(np.mean(guess)) if guess else float("nan"),
+        "test_error": float(np.linalg.norm(predict(ridge(Z, Y), Zt) - Yt, axis=1).mean()),
+        "window_error": float(np.linalg.norm(predict(ridge(Zw, Yw), Ztw) - Ytw, axis=1).mean()),
+        "window_guess": float(np.linalg.norm(Y.mean(0) - Ytw, axis=1).mean()),
+        "spread_ratio": float(np.linalg.norm(Z - Z.mean(0), axis=1).mean()) / max(within, 1e-12),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--method", choices=("corro", "focal"), default="corro")
+    ap.add_argument("--relabel", choices=("task-model", "cvae", "gt"), default="cvae")
+    ap.add_argument("--anchor", choices=("real", "relabelled", "pooled"), default="real")
+    ap.add_argument("--qualities", nargs="+", default=None, help="data the encoder learns from (default: the run's context.train_qualities)")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--relabel-steps", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--negatives", type=int, default=16)
+    ap.add_argument("--set-size", type=int, default=1, help="transitions per anchor / positive / negative, their embeddings averaged (CORRO: 1)")
+    ap.add_argument("--temperature", type=float, default=0.1)
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--hidden", type=int, default=None, help="encoder width (default: the run's context.enc_hidden)")
+    ap.add_argument("--z-dim", type=int, default=None, help="embedding size (default: the run's context.z_dim)")
+    ap.add_argument("--probe-rows", type=int, default=2000, help="transitions per task the probe averages")
+    ap.add_argument("--probe-window", type=int, default=8, help="transitions per window of the window probe")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--csv", type=Path, default=None, help="append one row of settings and results here")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    t0 = time.time()
+    run = RunDir(args.run)
+    cfg = load_config(run)
+    family = family_of(cfg)
+    qualities = tuple(args.qualities or cfg.context.train_qualities)
+    train, test = family.train_tasks(), family.test_tasks()
+    gen, rng = torch.Generator().manual_seed(args.seed), np.random.default_rng(args.seed)
+    torch.manual_seed(args.seed)
+    raw = task_rows(run, family, train, qualities)
+    norms = fit_normalizers([ds for q in qualities for ds in load_datasets(run.data, family, train, q)])
+    o, a = family.obs_dim, family.act_dim
+
+    def norm(rows: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(normalize_transitions(rows, norms, o, a))
+
+    rows = [norm(r) for r in raw]
+    sizes = torch.tensor([len(r) for r in rows])
+    flat, task_of = torch.cat(rows), torch.repeat_interleave(torch.arange(len(rows)), sizes)
+    offsets = torch.cumsum(sizes, 0) - sizes
+
+    def sample(tasks: torch.Tensor) -> torch.Tensor:
+        return flat[offsets[tasks] + (torch.rand(tasks.shape, generator=gen) * sizes[tasks]).long()]
+
+    D, c = flat.shape[1], cfg.context
+    hidden, z_dim = args.hidden or c.enc_hidden, args.z_dim or c.z_dim
+    T, B, n = len(train), args.batch, args.negatives
+    relabel = None
+    if args.method == "corro":
+        relabel = Relabeller(args.relabel, flat, task_of, family, train, norms, args.relabel_steps if args.relabel != "gt" else 0, gen)
+        enc: torch.nn.Module = CorroEncoder(D, 1, z_dim, hidden)
+        embed = enc.embed
+    else:
+        enc = FocalEncoder(D, 1, z_dim, hidden)
+        embed = enc.net
+    relabel_seconds = time.time() - t0
+    opt = torch.optim.Adam(enc.parameters(), lr=args.lr)
+    loss = torch.zeros(())
+    for _ in range(args.steps):
+        tasks = torch.randint(0, T, (B,), generator=gen)
+        if relabel is None:  # FOCAL: contexts of 16 transitions, two per task
+            ctx = torch.stack([sample(tasks) for _ in range(16)], 1)  # [B, 16, D]
+            ctx2 = torch.stack([sample(tasks) for _ in range(16)], 1)
+            z = embed(torch.cat([ctx, ctx2])).mean(1)
+            loss = distance_metric_loss(z, torch.cat([tasks, tasks]))["dml"]
+        else:
+            m = args.set_size
+            tm = tasks[:, None].expand(-1, m)
+            src = torch.randint(0, T, tm.shape, generator=gen) if args.anchor == "pooled" else tm
+            q, k = sample(src), sample(src)  # [B, m, D]
+            if args.anchor != "real":
+                q = relabel(q[..., :o], q[..., o : o + a], tm, gen)
+                k = relabel(k[..., :o], k[..., o : o + a], tm, gen)
+            others = (tasks[:, None] + torch.randint(1, T, (B, n), generator=gen)) % T
+            s0, a0 = q[:, None, :, :o].expand(-1, n, -1, -1), q[:, None, :, o : o + a].expand(-1, n, -1, -1)
+            neg = relabel(s0, a0, others[..., None].expand(-1, -1, m), gen)  # [B, n, m, D]: each anchor set under another task
+
+            def pooled(x: torch.Tensor) -> torch.Tensor:
+                return torch.nn.functional.normalize(embed(x).mean(-2), dim=-1)
+
+            loss = info_nce(pooled(q), pooled(k), pooled(neg), args.temperature)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    enc.eval()
+
+    def probe_rows(tasks, quality: str) -> list[torch.Tensor]:
+        out = []
+        for r in task_rows(run, family, tasks, (quality,)):
+            out.append(norm(r[rng.choice(len(r), min(len(r), args.probe_rows), replace=False)]))
+        return out
+
+    Y, Yt = np.stack([t.params for t in train]), np.stack([t.params for t in test])
+    res = probe(embed, probe_rows(train, "expert"), probe_rows(test, "expert"), Y, Yt, args.probe_window, rng)
+    res.update(final_loss=float(loss), seconds=time.time() - t0, relabel_seconds=relabel_seconds)
+    chance = math.log(n + 1) if relabel is not None else float("nan")
+    settings = {
+        "env": family.name,
+        "method": args.method,
+        "relabel": args.relabel if relabel else "-",
+        "anchor": args.anchor if relabel else "-",
+        "qualities": "+".join(qualities),
+        "steps": args.steps,
+        "temperature": args.temperature,
+        "negatives": n,
+        "set_size": args.set_size,
+        "lr": args.lr,
+        "hidden": hidden,
+        "z_dim": z_dim,
+        "seed": args.seed,
+    }
+    print(" ".join(f"{k}={v}" for k, v in settings.items()))
+    print(
+        f"probe error (leave one task out) {res['loo_error']:.4f} (guessing the mean: {res['guess_error']:.4f}); test tasks {res['test_error']:.4f}; "
+        f"test windows of {args.probe_window} {res['window_error']:.4f} (guessing: {res['window_guess']:.4f}); "
+        f"task-mean spread / within-task spread {res['spread_ratio']:.3f}; final loss {res['final_loss']:.4f} (chance {chance:.4f}); {res['seconds']:.0f} s"
+    )
+    if args.csv:
+        new = not args.csv.exists()
+        with args.csv.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=[*settings, *res])
+            if new:
+                w.writeheader()
+            w.writerow({**settings, **{k: round(v, 5) for k, v in res.items()}})
+
+
+if __name__ == "__main__":
+    main()
