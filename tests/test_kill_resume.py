@@ -28,7 +28,7 @@ def _kill_during(cmd: list[str], state: Path, rng: np.random.Generator, signals:
     """Start `cmd` and send it each signal a random moment after its state file next changes,
     restarting it each time; then let it finish. Returns how many signals landed while it was
     still running. Ctrl-C (SIGINT) must end it cleanly with exit code 130."""
-    landed = {}
+    landed: dict[int, int] = {}
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     for sig in signals:
         before = state.stat().st_mtime_ns if state.exists() else 0

@@ -13,6 +13,7 @@ pytest.importorskip("mujoco")
 
 from metadiffuser.cli import main  # noqa: E402
 from metadiffuser.envs import get_family  # noqa: E402
+from metadiffuser.envs.mujoco_base import MujocoFamily  # noqa: E402
 from metadiffuser.envs.shipped_experts import (  # noqa: E402
     SquashedGaussianActor,
     save_actor,
@@ -22,6 +23,7 @@ from metadiffuser.envs.shipped_experts import (  # noqa: E402
 
 def write_standin_experts(root, env: str) -> None:
     family = get_family(env)
+    assert isinstance(family, MujocoFamily)  # the families with shipped experts
     for i, role in enumerate(("expert", "medium")):
         torch.manual_seed(i)
         actor = SquashedGaussianActor(family.obs_dim + family.feature_dim, family.act_dim, (16, 16))

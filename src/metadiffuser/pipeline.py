@@ -33,12 +33,12 @@ from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
 from metadiffuser.methods.registry import agent_of, load_agent, method_name
 from metadiffuser.resume import StageLock
 from metadiffuser.runs import RunDir, collection_settings, family_of, locked, reuse_from, save_config
-from metadiffuser.runtime import resolve_device, seed_everything, set_threads
+from metadiffuser.runtime import Log, resolve_device, seed_everything, set_threads
 
 
 # --------------------------------------------------------------------------- collect
 @locked("collect")
-def collect(cfg: Config, run: RunDir, force: bool = False, log=print, progress: bool = True) -> None:
+def collect(cfg: Config, run: RunDir, force: bool = False, log: Log = print, progress: bool = True) -> None:
     family = family_of(cfg)
     settings = collection_settings(cfg, family)
     index = read_index(run.data)
@@ -74,13 +74,13 @@ def _map_jobs(fn, args: list, workers: int, desc: str, progress: bool) -> list:
 
 
 # --------------------------------------------------------------------------- train
-def train_seed(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+def train_seed(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
     """Every training stage of the config's agent for one seed, in order."""
     for _, stage in agent_of(cfg).stages:
         stage(cfg, run, seed, force=force, log=log, progress=progress)
 
 
-def train_stage(cfg: Config, run: RunDir, seed: int, name: str, force: bool = False, log=print, progress: bool = True) -> None:
+def train_stage(cfg: Config, run: RunDir, seed: int, name: str, force: bool = False, log: Log = print, progress: bool = True) -> None:
     """One named training stage of the config's agent for one seed (an experiment's job)."""
     agent = agent_of(cfg)
     stage = agent.stage(name)
@@ -153,7 +153,7 @@ def _evaluate_one_seed(cfg: Config, run: RunDir, seed: int, tag: str, shared: _M
     return records, timings
 
 
-def evaluate_seed(cfg: Config, run: RunDir, seed: int, tag: str = "", log=print, progress: bool = True) -> list[dict]:
+def evaluate_seed(cfg: Config, run: RunDir, seed: int, tag: str = "", log: Log = print, progress: bool = True) -> list[dict]:
     """Meta-test one seed into the run's evaluation cache and write no results file, so that an
     executor can evaluate the seeds of one run side by side (one job each); `evaluate` then
     gathers them from the cache into results.json. Locked per (seed, tag)."""
@@ -162,7 +162,7 @@ def evaluate_seed(cfg: Config, run: RunDir, seed: int, tag: str = "", log=print,
 
 
 @locked("evaluate")
-def evaluate(cfg: Config, run: RunDir, tag: str = "", log=print, progress: bool = True) -> list[dict]:
+def evaluate(cfg: Config, run: RunDir, tag: str = "", log: Log = print, progress: bool = True) -> list[dict]:
     """Every seed's meta-test (cached ones kept) -> results[-tag].json, report and csv."""
     _check_snapshot(cfg)
     shared = _MetaTest(cfg, run)
@@ -190,7 +190,7 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
     return table
 
 
-def run_all(cfg: Config, out: Path, force: bool = False, log=print, progress: bool = True, reuse: Path | None = None) -> list[dict]:
+def run_all(cfg: Config, out: Path, force: bool = False, log: Log = print, progress: bool = True, reuse: Path | None = None) -> list[dict]:
     run = RunDir(out)
     set_threads(cfg.threads)
     save_config(run, cfg, force=force)

@@ -16,9 +16,10 @@ from __future__ import annotations
 import functools
 import json
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, Concatenate, ParamSpec, TypeVar
 
 import torch
 
@@ -28,7 +29,7 @@ from metadiffuser.data.episodes import DatasetError
 from metadiffuser.data.storage import read_index
 from metadiffuser.envs import TaskFamily, get_family
 from metadiffuser.resume import StageLock, TrainRuntime, clear_state, saved_seconds
-from metadiffuser.runtime import resolve_device, tb_writer
+from metadiffuser.runtime import Log, resolve_device, tb_writer
 
 CONTEXT_SECTIONS = ("data", "context")
 
@@ -79,19 +80,27 @@ class RunDir:
         return self.root / f"results{suffix}.json", self.root / f"report{suffix}.md", self.root / f"results{suffix}.csv"
 
 
-def locked(kind: str):
-    """Run a stage under a StageLock: one process per (run, stage, seed or tag) at a time."""
+P = ParamSpec("P")
+R = TypeVar("R")
 
-    def deco(fn):
+
+def locked(kind: str) -> Callable[[Callable[Concatenate[Config, RunDir, P], R]], Callable[Concatenate[Config, RunDir, P], R]]:
+    """Run a stage under a StageLock: one process per (run, stage, seed or tag) at a time. The
+    stage keeps its signature (cfg, run, ...), so mypy checks every call through the lock."""
+
+    def deco(fn: Callable[Concatenate[Config, RunDir, P], R]) -> Callable[Concatenate[Config, RunDir, P], R]:
         @functools.wraps(fn)
-        def wrapper(cfg, run, *args, **kwargs):
+        def wrapper(cfg: Config, run: RunDir, /, *args: P.args, **kwargs: P.kwargs) -> R:
             if kind == "collect":
                 path = run.root / "collect.lock"
             elif kind == "evaluate":
-                tag = kwargs.get("tag", args[0] if args else "")
+                tag = str(kwargs.get("tag", args[0] if args else ""))
                 path = run.root / f"evaluate{'-' + tag if tag else ''}.lock"
             else:
-                path = run.seed_dir(kwargs.get("seed", args[0] if args else None)) / f"{kind}.lock"
+                seed = kwargs.get("seed", args[0] if args else None)
+                if not isinstance(seed, int):
+                    raise TypeError(f"a locked {kind} stage takes the seed after (cfg, run), got {seed!r}")
+                path = run.seed_dir(seed) / f"{kind}.lock"
             with StageLock(path, f"{kind} of {run.root}"):
                 return fn(cfg, run, *args, **kwargs)
 
@@ -112,7 +121,7 @@ def config_diff(stored: dict, current: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[str, ...]):
+def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[str, ...]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """load_checkpoint, with the fields that differ named when the config does not match."""
     try:
         return load_checkpoint(path, kind, cfg.section_hash(*sections))
@@ -126,7 +135,7 @@ def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[st
         raise CheckpointError(f"{path} was trained with another config; it differs in {'; '.join(diff)}") from None
 
 
-def stage_meta(kind: str, cfg: Config, seed: int, family: TaskFamily, sections: tuple[str, ...], config_hash: str, train_seconds: float, **extra) -> dict:
+def stage_meta(kind: str, cfg: Config, seed: int, family: TaskFamily, sections: tuple[str, ...], config_hash: str, train_seconds: float, **extra: object) -> dict:
     """The JSON metadata every stage checkpoint carries: what made it, with which config
     (`config_hash` = `cfg.section_hash(*sections)`, which the stage already computed) and how long it
     trained (`train_seconds`: its runtime's `rt.seconds()`, which counts a resumed stage's earlier processes)."""
@@ -155,7 +164,7 @@ def is_done(ckpt: Path, kind: str, cfg: Config, sections: tuple[str, ...], force
         raise CheckpointError(f"{e}. Use another --out, or --force to replace it") from None
 
 
-def hash_if_pending(cfg: Config, ckpt: Path, kind: str, sections: tuple[str, ...], force: bool, log, label: str) -> str | None:
+def hash_if_pending(cfg: Config, ckpt: Path, kind: str, sections: tuple[str, ...], force: bool, log: Log, label: str) -> str | None:
     """The config hash a stage trains with, or None (and a log line) when `ckpt` already holds
     this config's result."""
     if is_done(ckpt, kind, cfg, sections, force):
@@ -221,7 +230,7 @@ def check_data(run: RunDir) -> None:
         raise DatasetError(f"no datasets in {run.data}; run `metadiffuser collect --out {run.root}` first")
 
 
-def reuse_from(src: Path, run: RunDir, cfg: Config, log=print) -> None:
+def reuse_from(src: Path, run: RunDir, cfg: Config, log: Log = print) -> None:
     """Copy another run's datasets and context models into `run` where they match this config
     (data: same collection settings; context: same data + context hash), so that e.g. a
     UDiffuser or ablation run trains only what differs."""

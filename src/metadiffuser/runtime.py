@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import random
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
+
+# Where a stage reports what it did (print by default; the CLI's --quiet and tests pass their own).
+Log = Callable[[str], None]
 
 
 def resolve_device(name: str) -> torch.device:

@@ -27,7 +27,7 @@ from metadiffuser.methods.registry import load_agent
 from metadiffuser.planning.agent import PlannerAgent
 from metadiffuser.planning.planner import Planner, solver_options
 from metadiffuser.runs import RunDir, family_of, load_config
-from metadiffuser.runtime import resolve_device, seed_everything
+from metadiffuser.runtime import Log, resolve_device, seed_everything
 
 
 def parse_setting(text: str) -> dict:
@@ -98,7 +98,7 @@ def training_steps_per_second(cfg, run: RunDir, seed: int, steps: int = 30) -> f
     return steps / (time.perf_counter() - t0)
 
 
-def run_bench(run_dir: Path, settings: list[str], seed: int = 0, warm_start: str = "expert", episodes: int | None = None, log=print) -> list[dict]:
+def run_bench(run_dir: Path, settings: list[str], seed: int = 0, warm_start: str = "expert", episodes: int | None = None, log: Log = print) -> list[dict]:
     run = RunDir(run_dir)
     cfg = load_config(run)
     if episodes is not None:

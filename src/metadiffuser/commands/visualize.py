@@ -13,7 +13,7 @@ from metadiffuser.data.storage import load_datasets
 from metadiffuser.methods.registry import load_agent, method_name
 from metadiffuser.planning.agent import PlannerAgent
 from metadiffuser.runs import RunDir, family_of, load_config
-from metadiffuser.runtime import resolve_device, seed_everything
+from metadiffuser.runtime import Log, resolve_device, seed_everything
 from metadiffuser.visualization import figures
 from metadiffuser.visualization.recording import record_episodes
 
@@ -34,7 +34,7 @@ def _planner_and_z(run_dir: Path, seed: int, warm_start: str = "expert"):
 
 
 def visualize(
-    run_dir: Path, seed: int = 0, baseline: Path | None = None, video: bool = False, max_tasks: int = 10, max_steps: int | None = None, log=print
+    run_dir: Path, seed: int = 0, baseline: Path | None = None, video: bool = False, max_tasks: int = 10, max_steps: int | None = None, log: Log = print
 ) -> dict:
     """All figures of a run (episodes cut at `max_steps` if given)."""
     run, cfg, family, planner, z, gen = _planner_and_z(run_dir, seed)

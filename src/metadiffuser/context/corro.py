@@ -55,7 +55,7 @@ class RelabelModel(nn.Module):
         out = self.net(torch.cat([s, a, self.task(task)], -1))
         return out[..., 0], s + out[..., 1:]
 
-    def loss(self, s, a, r, s_next, task) -> torch.Tensor:
+    def loss(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s_next: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
         r_hat, s_hat = self(s, a, task)
         return (r_hat - r).pow(2).mean() + (s_hat - s_next).pow(2).mean()
 
@@ -154,7 +154,7 @@ class PooledCVAE(nn.Module):
         out = self.dec(torch.cat([s, a, z], -1))
         return out[..., 0], s + out[..., 1:]
 
-    def loss(self, s, a, r, s_next, generator: torch.Generator | None = None, kl_weight: float = 0.2) -> torch.Tensor:
+    def loss(self, s: torch.Tensor, a: torch.Tensor, r: torch.Tensor, s_next: torch.Tensor, generator: torch.Generator | None = None, kl_weight: float = 0.2) -> torch.Tensor:
         mean, logvar = self.enc(torch.cat([s, a, r[..., None], s_next], -1)).chunk(2, -1)
         z = mean + torch.randn(mean.shape, generator=generator).to(mean.device) * (0.5 * logvar).exp()
         r_hat, s_hat = self.decode(s, a, z)

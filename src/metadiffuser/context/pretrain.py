@@ -15,7 +15,7 @@ from metadiffuser.data.prepare import Ragged
 from metadiffuser.resume import TrainRuntime
 
 
-def split_transitions(tr: torch.Tensor, obs_dim: int, act_dim: int):
+def split_transitions(tr: torch.Tensor, obs_dim: int, act_dim: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     o, a = obs_dim, act_dim
     return tr[..., :o], tr[..., o : o + a], tr[..., o + a], tr[..., o + a + 1 :]
 

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol
 
 import torch
@@ -27,7 +28,7 @@ class Guide(Protocol):
     def gradient(self, x: torch.Tensor, z: torch.Tensor | None, k: torch.Tensor) -> torch.Tensor: ...
 
 
-def ascent_gradient(objective, x: torch.Tensor, z: torch.Tensor | None) -> torch.Tensor:
+def ascent_gradient(objective: Callable[..., torch.Tensor], x: torch.Tensor, z: torch.Tensor | None) -> torch.Tensor:
     """d/dx of sum_b objective(x, z)[b]: one backward pass (plans are independent)."""
     with torch.enable_grad():
         x = x.detach().requires_grad_(True)

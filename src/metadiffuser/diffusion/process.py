@@ -13,6 +13,7 @@ from __future__ import annotations
 import torch
 
 from metadiffuser.diffusion.schedule import make_betas
+from metadiffuser.nn.noise_model import NoiseModel
 
 
 def pin(x: torch.Tensor, values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -87,7 +88,7 @@ class GaussianDiffusion:
 
     def loss(
         self,
-        model,
+        model: NoiseModel,
         x0: torch.Tensor,
         z: torch.Tensor | None,
         keep: torch.Tensor | None,

@@ -14,7 +14,7 @@ import numpy as np
 RECORD_KEYS = ("env", "method", "warm_start", "seed", "mean_return", "std_return", "episodes", "oracle_return")
 
 
-def make_record(env: str, method: str, warm_start: str, seed: int, returns: np.ndarray, oracle: np.ndarray, **extra) -> dict:
+def make_record(env: str, method: str, warm_start: str, seed: int, returns: np.ndarray, oracle: np.ndarray, **extra: object) -> dict:
     r = np.asarray(returns, dtype=float).reshape(-1)
     return {
         "env": env,
@@ -91,7 +91,7 @@ def summary_columns(rows: list[dict]) -> list[str]:
 
 
 def markdown_table(rows: list[dict], columns: list[str]) -> str:
-    def fmt(v):
+    def fmt(v: object) -> str:
         if isinstance(v, float):
             return "-" if math.isnan(v) else f"{v:.3f}"  # NaN: a value the source does not have (no paper number)
         return str(v)

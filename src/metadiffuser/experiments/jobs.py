@@ -34,6 +34,7 @@ from pathlib import Path
 from metadiffuser.config import RUNTIME_KEYS, Config, planner_identity
 from metadiffuser.evaluation.report import read_results
 from metadiffuser.runs import RunDir, load_config
+from metadiffuser.runtime import Log
 
 
 @dataclass(frozen=True)
@@ -167,7 +168,7 @@ def tagged_evaluation(cfg: Config, base: Path, tag: str) -> list[Job]:
     return evaluation_jobs(cfg, base, tag, {s: train_job_keys(cfg, base, s)[-1] for s in cfg.seeds})
 
 
-def execute(job: Job, log=print, progress: bool = True) -> str:
+def execute(job: Job, log: Log = print, progress: bool = True) -> str:
     """Run one job (in whatever process); returns its key."""
     from metadiffuser import pipeline
     from metadiffuser.runs import reuse_from, save_config
@@ -214,7 +215,7 @@ def check_graph(jobs: list[Job]) -> None:
 class LocalExecutor:
     """The jobs one after another in this process, in the (dependency-respecting) list order."""
 
-    def run(self, jobs: list[Job], log=print, progress: bool = True) -> None:
+    def run(self, jobs: list[Job], log: Log = print, progress: bool = True) -> None:
         check_graph(jobs)
         for job in jobs:
             execute(job, log, progress)
@@ -230,7 +231,7 @@ class RayExecutor:
     num_gpus: float = 0.0
     max_retries: int = 3
 
-    def run(self, jobs: list[Job], log=print, progress: bool = True) -> None:
+    def run(self, jobs: list[Job], log: Log = print, progress: bool = True) -> None:
         try:
             import ray
         except ImportError:

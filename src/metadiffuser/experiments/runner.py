@@ -26,6 +26,7 @@ from metadiffuser.experiments.jobs import Job, LocalExecutor, eval_only, run_job
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
 from metadiffuser.provenance import provenance_line
 from metadiffuser.runs import RunDir
+from metadiffuser.runtime import Log
 
 
 def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[int, ...] | None = None) -> tuple[list[Job], dict[str, Path]]:
@@ -90,7 +91,7 @@ def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
 COLUMNS = ["column", "seeds", "mean_return", "seed_std", "oracle_return", "fraction_of_oracle", "paper_return", "paper_fraction"]
 
 
-def run_experiment(exp: Experiment, base: Config, out: Path, log=print, progress: bool = True, executor=None, arm_seeds: tuple[int, ...] | None = None) -> list[dict]:
+def run_experiment(exp: Experiment, base: Config, out: Path, log: Log = print, progress: bool = True, executor=None, arm_seeds: tuple[int, ...] | None = None) -> list[dict]:
     """Runs the experiment's jobs on `executor` (default: LocalExecutor, here and in order; a
     RayExecutor spreads them over a cluster with the same results), then writes its tables."""
     out = Path(out)

@@ -14,6 +14,7 @@ from metadiffuser.envs.shipped_experts import WEIGHTS_DIR, load_actor, save_acto
 from metadiffuser.experts.config import read_expert_config
 from metadiffuser.experts.sac import evaluate_policy, expert_policy, mujoco_family
 from metadiffuser.experts.training_log import training_provenance
+from metadiffuser.runtime import Log
 
 
 def read_progress(out: Path) -> list[dict]:
@@ -59,7 +60,7 @@ def choose_snapshots(records: list[dict], random_return: float, target: float = 
 RERANK_SEED = 4242  # the re-scoring episodes differ from the training-time evaluations (seed 777)
 
 
-def export_expert(out: Path, dest: Path | None = None, target: float = 0.5, log=print, rerank: int = 3) -> dict:
+def export_expert(out: Path, dest: Path | None = None, target: float = 0.5, log: Log = print, rerank: int = 3) -> dict:
     """Copy the chosen expert and medium snapshots of a training run to the shipped weights
     (the expert: the best of the `rerank` best-evaluated snapshots, evaluated again; 0: no re-scoring)."""
     out = Path(out)

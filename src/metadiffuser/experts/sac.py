@@ -43,7 +43,7 @@ from metadiffuser.experts.config import DEFAULTS, TASK_POOLS, ExpertConfig, conf
 from metadiffuser.experts.train_state import backend, load_train_state, save_train_state
 from metadiffuser.experts.training_log import record_process
 from metadiffuser.resume import StopRequest
-from metadiffuser.runtime import resolve_device, tb_writer
+from metadiffuser.runtime import Log, resolve_device, tb_writer
 
 
 def mujoco_family(env: str) -> MujocoFamily:
@@ -150,7 +150,7 @@ def make_model(cfg: ExpertConfig, env: gym.Env, device: str | torch.device):
     return backend(cfg.backend).make(env, device, cfg.threads, **kwargs)
 
 
-def train_expert(cfg: ExpertConfig, out: Path, log=print, progress: bool = True) -> Path:
+def train_expert(cfg: ExpertConfig, out: Path, log: Log = print, progress: bool = True) -> Path:
     """Train (or resume) the family's SAC expert in `out`; returns `out`."""
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm.auto import tqdm

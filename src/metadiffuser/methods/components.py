@@ -9,6 +9,8 @@ importing the registry that lists them (no import loop).
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import torch
 
 from metadiffuser.config import Config
@@ -19,11 +21,13 @@ from metadiffuser.methods import encoders, generators
 from metadiffuser.methods.specs import EncoderSpec, GeneratorSpec
 from metadiffuser.runs import RunDir
 
+T = TypeVar("T")
+
 GENERATORS: dict[str, GeneratorSpec] = {spec.name: spec for spec in (generators.DIFFUSION, generators.CVAE)}
 ENCODERS: dict[str, EncoderSpec] = {spec.name: spec for spec in (encoders.LEARNED, encoders.CORRO, encoders.FOCAL, encoders.GROUND_TRUTH)}
 
 
-def lookup(table: dict, kind: str, name: str):
+def lookup(table: dict[str, T], kind: str, name: str) -> T:
     if name not in table:
         raise ValueError(f"unknown {kind} {name!r}; known: {', '.join(sorted(table))}")
     return table[name]

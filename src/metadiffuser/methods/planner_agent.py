@@ -27,18 +27,19 @@ from metadiffuser.methods.components import context_of, encoder_of, generator_of
 from metadiffuser.methods.generators import window_return_model
 from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.planning.agent import ContextSource, PlannerAgent
+from metadiffuser.planning.planner import Planner
 from metadiffuser.runs import CONTEXT_SECTIONS, RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
-from metadiffuser.runtime import resolve_device, seed_everything
+from metadiffuser.runtime import Log, resolve_device, seed_everything
 
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
 
 
 @locked("pretrain")
-def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
     pretrain_to(cfg, run, seed, "context", force, log, progress)
 
 
-def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log, progress: bool) -> None:
+def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log: Log, progress: bool) -> None:
     """Trains the context model of `cfg.context` (its encoder's objective) -> seed_<s>/<name>.safetensors;
     the TD agents keep theirs under their own name, beside a planner's."""
     ckpt = run.ckpt(seed, name)
@@ -68,7 +69,7 @@ def training_z_bank(cfg: Config, family: TaskFamily, tasks: list[Task], context:
 
 
 @locked("train")
-def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
     ckpt = run.ckpt(seed, "diffusion")
     h = hash_if_pending(cfg, ckpt, "diffusion", DIFFUSION_SECTIONS, force, log, "train")
     if h is None:
@@ -89,7 +90,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
 
     with training(cfg, run, seed, "diffusion", h, gen, force, progress) as rt:
 
-        def meta(**more) -> dict:
+        def meta(**more: object) -> dict:
             seconds = reward_seconds + rt.seconds()
             return stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, seconds, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion), **more)
 
@@ -107,7 +108,7 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, p
     log(f"[train] seed {seed}: {final['train_seconds']:.1f}s -> {ckpt}")
 
 
-def test_context_source(cfg: Config, family: TaskFamily, planner) -> ContextSource:
+def test_context_source(cfg: Config, family: TaskFamily, planner: Planner) -> ContextSource:
     """How the planner gets each test task's z: its true parameters (Ours+GT), or E on the task's
     warm-start data (`eval.context_windows` windows)."""
     if encoder_of(cfg).ground_truth:

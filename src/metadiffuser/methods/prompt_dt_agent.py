@@ -14,13 +14,13 @@ from metadiffuser.data.prepare import fit_normalizers
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.runs import RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
-from metadiffuser.runtime import seed_everything
+from metadiffuser.runtime import Log, seed_everything
 
 SECTIONS = ("data", "prompt_dt")
 
 
 @locked("prompt_dt")
-def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
     ckpt = run.ckpt(seed, "prompt_dt")
     h = hash_if_pending(cfg, ckpt, "prompt-dt", SECTIONS, force, log, "train")
     if h is None:

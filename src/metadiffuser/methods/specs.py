@@ -11,12 +11,28 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
+import torch
 from torch import nn
 
-# A training stage of one seed: stage(cfg, run, seed, force=..., log=..., progress=...) -> None
-Stage = Callable[..., None]
+from metadiffuser.config import Config
+from metadiffuser.evaluation.agent import Agent
+from metadiffuser.runs import RunDir
+from metadiffuser.runtime import Log
+
+
+class Stage(Protocol):
+    """A training stage of one seed (CLI `pretrain` / `train`): skips when its checkpoint already
+    matches the config, resumes a stopped run, replaces a finished one only with `force`."""
+
+    def __call__(self, cfg: Config, run: RunDir, /, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None: ...
+
+
+class Loader(Protocol):
+    """The trained agent of one seed, ready for meta-test."""
+
+    def __call__(self, cfg: Config, run: RunDir, seed: int, device: torch.device) -> Agent: ...
 
 
 @dataclass(frozen=True)
@@ -37,7 +53,7 @@ class GeneratorSpec:
     # (cfg, checkpoint tensors, checkpoint meta, context model, normalisers, device) -> a planner
     planner: Callable[..., Any]
     # the method's name in results, from the config (e.g. beta = 1: "udiffuser")
-    method: Callable[[Any], str]
+    method: Callable[[Config], str]
 
 
 @dataclass(frozen=True)
@@ -45,8 +61,8 @@ class AgentSpec:
     name: str
     sections: tuple[str, ...]  # config sections the evaluated checkpoint depends on
     stages: tuple[tuple[str, Stage], ...]  # (CLI stage name, stage function) in training order
-    load: Callable[..., Any]  # (cfg, run, seed, device) -> an evaluation.agent.Agent
-    method: Callable[[Any], str]  # the method's name in results
+    load: Loader
+    method: Callable[[Config], str]  # the method's name in results
 
     def stage(self, name: str) -> Stage | None:
         """The function of CLI stage `name` (pretrain / train), or None if the agent has none."""

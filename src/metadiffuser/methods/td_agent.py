@@ -23,6 +23,7 @@ import torch
 from metadiffuser.baselines.brac import Brac, BracPolicy, TanhGaussianPolicy, Transitions, train_brac
 from metadiffuser.checkpoint import load_module, module_tensors, save_checkpoint
 from metadiffuser.config import Config, with_overrides
+from metadiffuser.context.models import ContextModel
 from metadiffuser.context.z_bank import learned_z_bank
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import Normalizer, TrajectoryNormalizers
@@ -33,7 +34,7 @@ from metadiffuser.methods.components import context_of
 from metadiffuser.methods.planner_agent import pretrain_to
 from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.runs import RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
-from metadiffuser.runtime import resolve_device, seed_everything
+from metadiffuser.runtime import Log, resolve_device, seed_everything
 
 SECTIONS = ("data", "context", "td")
 
@@ -57,7 +58,7 @@ def transitions_of(datasets: list[TaskDataset], task_ids: list[int], obs_norm: N
             parts["done"].append(e.terminations.astype(np.float32))
             parts["task"].append(np.full(len(e), i))
 
-    def cat(name: str, dtype=np.float32) -> torch.Tensor:
+    def cat(name: str, dtype: type = np.float32) -> torch.Tensor:
         return torch.from_numpy(np.concatenate(parts[name]).astype(dtype))
 
     return Transitions(
@@ -73,7 +74,7 @@ def transitions_of(datasets: list[TaskDataset], task_ids: list[int], obs_norm: N
 class TDAgent:
     """A trained TD baseline as an evaluation Agent."""
 
-    def __init__(self, cfg: Config, actor: TanhGaussianPolicy, context, norms: TrajectoryNormalizers, obs_dim: int, act_dim: int):
+    def __init__(self, cfg: Config, actor: TanhGaussianPolicy, context: ContextModel, norms: TrajectoryNormalizers, obs_dim: int, act_dim: int):
         self.cfg, self.actor, self.context, self.norms = cfg, actor, context, norms
         self.obs_dim, self.act_dim = obs_dim, act_dim
 
@@ -107,11 +108,11 @@ def _spec(name: str) -> AgentSpec:
     encoder, ctx_name = ENCODER_OF[name], context_name(name)
 
     @locked("pretrain")
-    def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+    def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
         pretrain_to(agent_config(cfg, encoder), run, seed, ctx_name, force, log, progress)
 
     @locked("train")
-    def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log=print, progress: bool = True) -> None:
+    def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
         cfg = agent_config(cfg, encoder)
         ckpt = run.ckpt(seed, name)
         h = hash_if_pending(cfg, ckpt, name, SECTIONS, force, log, "train")

@@ -8,6 +8,8 @@ each episode's best candidate (highest predicted return J) is returned.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 
@@ -83,7 +85,7 @@ class Planner:
         with `warm`, a warm-started re-plan's (every step after an episode's first)."""
         return len(timesteps(self.diffusion, self.opts, self.warm_level() if warm else None))
 
-    def denoiser(self, z: torch.Tensor):
+    def denoiser(self, z: torch.Tensor) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
         """x, k -> network output, with classifier-free guidance folded in."""
         omega = self.cfg.omega if self.uncond_trained else 1.0
 
