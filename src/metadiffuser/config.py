@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -260,24 +261,23 @@ class Config:
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def config_sections() -> dict[str, type]:
+    """Config's sections, read off its fields: those whose type is itself a dataclass (a new
+    section is one new field of Config, listed nowhere else)."""
+    hints = typing.get_type_hints(Config)
+    return {f.name: hints[f.name] for f in dataclasses.fields(Config) if dataclasses.is_dataclass(hints[f.name])}
+
+
 def config_from_json(d: dict) -> Config:
     """Rebuild a Config from `config.json`, rejecting unknown keys with their names."""
+    sub = config_sections()
 
-    def build(cls, data: dict):
+    def build(cls: type, data: dict) -> Any:
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = set(data) - set(fields)
         if unknown:
             raise ValueError(f"unknown config key(s) for {cls.__name__}: {', '.join(sorted(unknown))}")
-        sub = {
-            "data": DataConfig,
-            "context": ContextConfig,
-            "diffusion": DiffusionConfig,
-            "planner": PlannerConfig,
-            "eval": EvalConfig,
-            "prompt_dt": PromptDTConfig,
-            "td": TDConfig,
-        }
-        kw = {}
+        kw: dict[str, Any] = {}
         for name, value in data.items():
             if cls is Config and name in sub:
                 kw[name] = build(sub[name], value)
