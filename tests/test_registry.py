@@ -74,3 +74,13 @@ def test_the_layers_import_only_downwards():
     from importlinter.cli import lint_imports
 
     assert lint_imports(config_filename=str(SRC.parents[1] / "pyproject.toml"), no_cache=True, no_logo=True) == 0
+
+
+def test_every_family_declares_its_suite():
+    """Presets choose their layers by the family's declared suite, never by guessing from its
+    episode length or capabilities: each registered family must say which it is."""
+    from metadiffuser.envs import available_families, get_family
+
+    suites = {name: getattr(get_family(name), "suite", None) for name in available_families()}
+    assert all(s in ("toy", "mujoco", "metaworld") for s in suites.values()), suites
+    assert suites["point-robot"] == "toy" and suites["cheetah-vel"] == "mujoco" and suites["metaworld-reach"] == "metaworld"

@@ -197,7 +197,7 @@ def preset_layers(env: str, preset: str) -> list[dict]:
     family = get_family(env)  # fail early on an unknown env name
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
-    long = family.episode_length >= 200  # the MuJoCo and Meta-World families
+    long = family.suite in ("mujoco", "metaworld")  # episodes of hundreds of steps
     fs = PAPER_SETTINGS.get(env)
     n_train = len(family.train_tasks())
     if preset == "quick":
@@ -207,14 +207,15 @@ def preset_layers(env: str, preset: str) -> list[dict]:
             if fs is not None:
                 layers.append({"context.h": fs.h, "diffusion.horizon": fs.horizon, "diffusion.dim_mults": (1, 2, 4)})
         return layers
-    analytic = [] if family.learned_experts or family.reports_success else [ANALYTIC_EXPERT]  # Point-Robot's expert
+    analytic = [ANALYTIC_EXPERT] if family.suite == "toy" else []  # Point-Robot's expert
+    paper_settings = [fs.overrides(CPU_DIFFUSION_STEPS if preset == "cpu" else None)] if fs else []
     if preset == "cpu":
-        if family.reports_success and fs is not None:  # Meta-World
-            return [METAWORLD_CPU, fs.overrides(CPU_DIFFUSION_STEPS)]
-        if family.learned_experts:  # MuJoCo
-            return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + ([fs.overrides(CPU_DIFFUSION_STEPS)] if fs else [])
+        if family.suite == "metaworld":
+            return [METAWORLD_CPU, *paper_settings]
+        if family.suite == "mujoco":
+            return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + paper_settings
         return analytic  # Point-Robot: the schema's defaults plus diverse expert data
-    return [PAPER] + analytic + ([PAPER_MUJOCO] if family.learned_experts else []) + ([fs.overrides()] if fs else []) + [PAPER_TD.get(env, {})]
+    return [PAPER] + analytic + ([PAPER_MUJOCO] if family.suite == "mujoco" else []) + paper_settings + [PAPER_TD.get(env, {})]
 
 
 def make_config(env: str = "point-robot", preset: str = "cpu") -> Config:

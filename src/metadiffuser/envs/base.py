@@ -10,6 +10,7 @@ from __future__ import annotations
 import abc
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import gymnasium as gym
 import numpy as np
@@ -67,6 +68,9 @@ class TaskFamily(abc.ABC):
     # analytic or scripted), and episodes report info["success"] (Meta-World).
     learned_experts: bool = False
     reports_success: bool = False
+    # Which suite the family belongs to, declared by each: what presets are tuned for (episode length,
+    # expert kind, data sizes). A new family picks the suite whose settings suit it.
+    suite: Literal["toy", "mujoco", "metaworld"]
 
     @abc.abstractmethod
     def _sample_params(self, n: int, rng: np.random.Generator) -> np.ndarray:

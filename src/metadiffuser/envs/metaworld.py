@@ -82,6 +82,7 @@ class MetaWorldFamily(TaskFamily):
     episode_length = 500
     n_test = 10
     reports_success = True
+    suite = "metaworld"
     calibration_tasks = 5  # the medium mixture is calibrated on this many train goals (500-step episodes)
 
     def __init__(self, name: str, benchmark_seed: int = 0, n_test: int = 10):

@@ -88,6 +88,7 @@ class MujocoFamily(TaskFamily):
     gym_kwargs: dict[str, Any] = {}
     episode_length = 200
     learned_experts = True
+    suite = "mujoco"
 
     def __init__(self, task_seed: int = 0, n_tasks: int = 40, n_test: int = 10):
         self.task_seed, self.n_tasks, self.n_test = task_seed, n_tasks, n_test

@@ -61,6 +61,7 @@ class PointRobotFamily(TaskFamily):
     obs_dim = 2
     act_dim = 2
     episode_length = 20
+    suite = "toy"
 
     def __init__(self, variant: str = "semicircle", task_seed: int = 0, n_tasks: int = 40, n_test: int = 10):
         if variant not in ("semicircle", "square"):
