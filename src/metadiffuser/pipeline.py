@@ -112,7 +112,7 @@ class _MetaTest:
 
 
 def _check_snapshot(cfg: Config) -> None:
-    if cfg.eval.snapshot and cfg.agent != "planner":
+    if cfg.eval.snapshot and not agent_of(cfg).keeps_snapshots:
         raise ValueError(f"--eval.snapshot evaluates a plan generator kept during training; agent {cfg.agent!r} keeps no snapshots")
 
 

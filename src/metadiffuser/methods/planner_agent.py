@@ -156,4 +156,5 @@ AGENT = AgentSpec(
     stages=(("pretrain", pretrain), ("train", train)),
     load=load,
     method=lambda cfg: generator_of(cfg).method(cfg),
+    keeps_snapshots=True,
 )

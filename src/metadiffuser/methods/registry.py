@@ -7,7 +7,7 @@
 
 Adding an agent: write its module (training stages, a loader returning an evaluation.agent.Agent,
 an AgentSpec) and add one line to AGENTS; its name must also join the `agent` Literal in config.py
-(tests/test_registry.py checks that both agree). The pipeline and the CLI look methods up here and
+(tests/test_registry.py checks that both agree). tests/test_toy_agent.py is a complete example. The pipeline and the CLI look methods up here and
 never compare names themselves; evaluation is handed what it needs (the agent, its config sections).
 """
 

@@ -63,6 +63,7 @@ class AgentSpec:
     stages: tuple[tuple[str, Stage], ...]  # (CLI stage name, stage function) in training order
     load: Loader
     method: Callable[[Config], str]  # the method's name in results
+    keeps_snapshots: bool = False  # its training keeps snapshots (`--snapshot-every`) that `--eval.snapshot` evaluates
 
     def stage(self, name: str) -> Stage | None:
         """The function of CLI stage `name` (pretrain / train), or None if the agent has none."""
