@@ -137,9 +137,31 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
     }
 
 
+def _cell(column: str, value: str | None) -> str:
+    if not value or value == "nan":
+        return "-"
+    if column.endswith(("error", "guess", "ratio", "loss")):
+        return f"{float(value):.3f}"
+    return f"{float(value):.0f}" if column == "seconds" else value
+
+
+def markdown(path: Path) -> str:
+    """The rows of a --csv file as the Markdown table the docs publish."""
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    cols = ["env", "method", "relabel", "anchor", "set_size", "qualities", "steps", "seed"]
+    cols += ["loo_error", "guess_error", "test_error", "window_error", "window_guess", "spread_ratio", "final_loss", "seconds"]
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        cells = [r.get(c, "") for c in cols]
+        out.append("| " + " | ".join(_cell(c, v) for c, v in zip(cols, cells)) + " |")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("run", type=Path)
+    ap.add_argument("run", type=Path, nargs="?", help="run directory with collected data")
+    ap.add_argument("--table", type=Path, default=None, help="print the Markdown table of a --csv file and exit")
     ap.add_argument("--method", choices=("corro", "focal"), default="corro")
     ap.add_argument("--relabel", choices=("task-model", "cvae", "gt"), default="cvae")
     ap.add_argument("--anchor", choices=("real", "relabelled", "pooled"), default="real")
@@ -158,6 +180,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--csv", type=Path, default=None, help="append one row of settings and results here")
     args = ap.parse_args()
+    if args.table is not None:
+        print(markdown(args.table))
+        return
+    if args.run is None:
+        ap.error("give a run directory (or --table CSV)")
     torch.set_num_threads(1)
     t0 = time.time()
     run = RunDir(args.run)
@@ -223,6 +250,14 @@ def main() -> None:
         loss.backward()
         opt.step()
     enc.eval()
+    if relabel is not None:  # how far the negatives' (r, s') lie from the anchor's own (0: copies of it)
+        tasks = torch.randint(0, T, (256,), generator=gen)
+        q = sample(tasks)
+        others = (tasks[:, None] + torch.randint(1, T, (256, n), generator=gen)) % T
+        neg = relabel(q[:, None, :o].expand(-1, n, -1), q[:, None, o : o + a].expand(-1, n, -1), others, gen)
+        r_gap = (neg[..., o + a] - q[:, None, o + a]).abs().mean().item()
+        s_gap = (neg[..., o + a + 1 :] - q[:, None, o + a + 1 :]).norm(dim=-1).mean().item()
+        print(f"negatives from the anchor's own (normalised units): |r - r_anchor| {r_gap:.4f}, ||s' - s'_anchor|| {s_gap:.4f}")
 
     def probe_rows(tasks, quality: str) -> list[torch.Tensor]:
         out = []
