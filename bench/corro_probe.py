@@ -149,10 +149,12 @@ def markdown(path: Path) -> str:
     """The rows of a --csv file as the Markdown table the docs publish."""
     with path.open() as f:
         rows = list(csv.DictReader(f))
-    cols = ["env", "method", "relabel", "anchor", "set_size", "qualities", "steps", "seed"]
+    cols = ["env", "method", "relabel", "anchor", "set_size", "qualities", "steps", "other", "seed"]
     cols += ["loo_error", "guess_error", "test_error", "window_error", "window_guess", "spread_ratio", "final_loss", "seconds"]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    usual = {"temperature": 0.1, "negatives": 16, "lr": 3e-4, "hidden": 128, "z_dim": 64}  # the defaults at our run settings
     for r in rows:
+        r["other"] = ", ".join(f"{k} {r[k]}" for k, v in usual.items() if r.get(k) and float(r[k]) != v) or "-"
         cells = [r.get(c, "") for c in cols]
         out.append("| " + " | ".join(_cell(c, v) for c, v in zip(cols, cells)) + " |")
     return "\n".join(out)

@@ -93,6 +93,7 @@ def main() -> None:
     ap.add_argument("--warm-starts", nargs="+", default=["expert"])
     ap.add_argument("--label", default="", help="tags the evaluations made with the planner flags after --")
     ap.add_argument("--out", type=Path, required=True, help="writes OUT.csv, OUT.md, OUT.png")
+    ap.add_argument("--raw", action="append", default=[], metavar="NAME", help="also recipe NAME's raw weights beside its EMA (`--eval.weights raw`), as NAME-raw")
     argv = sys.argv[1:]
     cut = argv.index("--") if "--" in argv else len(argv)
     args = ap.parse_args(argv[:cut])
@@ -105,7 +106,13 @@ def main() -> None:
         if not sep or not name or not Path(path, "config.json").exists():
             ap.error(f"--recipe {item!r}: give NAME=RUN with a run directory (config.json) after the =")
         recipes.append((name, RunDir(Path(path))))
+    runs = dict(recipes)
+    unknown = [n for n in args.raw if n not in runs]
+    if unknown:
+        ap.error(f"--raw {', '.join(unknown)}: not a recipe name ({', '.join(runs)})")
     rows = [row for name, run in recipes for row in recipe_rows(name, run, args.seeds, args.warm_starts, args.label, extra)]
+    raw_flags = [*extra, "--eval.weights", "raw"]
+    rows += [row for name in args.raw for row in recipe_rows(f"{name}-raw", runs[name], args.seeds, args.warm_starts, f"{args.label}-raw", raw_flags)]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out.with_suffix(".csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
@@ -119,6 +126,8 @@ def main() -> None:
              f"Plot: `{args.out.with_suffix('.png').name}`. Command: `python bench/training_cost.py {' '.join(argv)}`", "",
              "| recipe | settings (against the first recipe) | config hash (diffusion) |", "|---|---|---|"]
     lines += [f"| {name} | `{settings_diff(base, cfgs[name].section('diffusion'))}` | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name, _ in recipes]
+    raw_note = "snapshots, planning with the raw weights (`--eval.weights raw`) in place of the EMA's"
+    lines += [f"| {name}-raw | {name}'s {raw_note} | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name in args.raw]
     lines += ["", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(str(r[c]) for c in COLUMNS) + " |" for r in rows]
     lines += ["", f"Code {code_revision()}."]
