@@ -187,6 +187,8 @@ def main() -> None:
         return
     if args.run is None:
         ap.error("give a run directory (or --table CSV)")
+    if args.anchor != "real" and args.relabel == "cvae":
+        ap.error("--anchor relabelled / pooled relabels under the anchor's task: use --relabel task-model or gt (a CVAE sample has no task)")
     torch.set_num_threads(1)
     t0 = time.time()
     run = RunDir(args.run)
