@@ -34,20 +34,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from corro_gt import task_transitions  # the per-task (s, a, r, s') rows, as the exact-negative bench reads them
 
 from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, info_nce
 from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
 from metadiffuser.data.prepare import fit_normalizers, normalize_transitions
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.data.windows import transitions
 from metadiffuser.envs.point_robot import MAX_STEP, point_robot_reward
 from metadiffuser.runs import RunDir, family_of, load_config
-
-
-def task_rows(run: RunDir, family, tasks, qualities) -> list[np.ndarray]:
-    """Per task, its raw (s, a, r, s') rows over the given data qualities."""
-    per_q = [load_datasets(run.data, family, tasks, q) for q in qualities]
-    return [np.concatenate([transitions(ep) for dss in per_q for ep in dss[i].episodes]) for i in range(len(tasks))]
 
 
 class Relabeller:
@@ -90,9 +84,7 @@ class Relabeller:
             r, s2 = self.model(s, a, task)
         else:  # one prior latent per set of transitions (dim -2 of a [B, n, m, dim] batch): one task for the set
             assert isinstance(self.model, PooledCVAE)
-            shape = (*s.shape[:-2], 1, self.model.latent) if s.dim() == 4 else (*s.shape[:-1], self.model.latent)
-            z = torch.randn(shape, generator=gen).expand(*s.shape[:-1], self.model.latent)
-            r, s2 = self.model.decode(s, a, z)
+            r, s2 = self.model.sample(s, a, gen, per_set=s.dim() == 4)
         return torch.cat([s, a, r[..., None], s2], -1)
 
 
@@ -198,7 +190,7 @@ def main() -> None:
     train, test = family.train_tasks(), family.test_tasks()
     gen, rng = torch.Generator().manual_seed(args.seed), np.random.default_rng(args.seed)
     torch.manual_seed(args.seed)
-    raw = task_rows(run, family, train, qualities)
+    raw = task_transitions(run, family, train, qualities)
     norms = fit_normalizers([ds for q in qualities for ds in load_datasets(run.data, family, train, q)])
     o, a = family.obs_dim, family.act_dim
 
@@ -265,7 +257,7 @@ def main() -> None:
 
     def probe_rows(tasks, quality: str) -> list[torch.Tensor]:
         out = []
-        for r in task_rows(run, family, tasks, (quality,)):
+        for r in task_transitions(run, family, tasks, (quality,)):
             out.append(norm(r[rng.choice(len(r), min(len(r), args.probe_rows), replace=False)]))
         return out
 

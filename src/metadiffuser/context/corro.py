@@ -118,8 +118,7 @@ def corro_losses(
         if isinstance(relabel, RelabelModel):
             r_neg, s2_neg = relabel(s0, a0, others[..., None].expand(-1, -1, m))
         else:
-            z = torch.randn(len(tr), n_negatives, 1, relabel.latent, generator=generator).to(tr.device)
-            r_neg, s2_neg = relabel.decode(s0, a0, z.expand(-1, -1, m, -1))
+            r_neg, s2_neg = relabel.sample(s0, a0, generator, per_set=True)
     negatives = torch.cat([s0, a0, r_neg[..., None], s2_neg], -1)  # [B, n, m, D]
     if m == 1:  # CORRO's single transitions (kept free of a re-normalisation, so its runs reproduce)
         nce = info_nce(encoder.embed(q[:, 0]), encoder.embed(k[:, 0]), encoder.embed(negatives[:, :, 0]), temperature)
@@ -161,7 +160,9 @@ class PooledCVAE(nn.Module):
         kl = -0.5 * (1 + logvar - mean.pow(2) - logvar.exp()).sum(-1).mean()
         return (r_hat - r).pow(2).mean() + (s_hat - s_next).pow(2).mean() + kl_weight * kl
 
-    def sample(self, s: torch.Tensor, a: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(r, s') for each (s, a) under a latent drawn from the prior."""
-        z = torch.randn(*s.shape[:-1], self.latent, generator=generator).to(s.device)
-        return self.decode(s, a, z)
+    def sample(self, s: torch.Tensor, a: torch.Tensor, generator: torch.Generator | None = None, per_set: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """(r, s') for each (s, a) [..., dim] under a latent drawn from the prior; with `per_set`, one
+        latent for each set along dim -2 (one task for the set's transitions)."""
+        lead = (*s.shape[:-2], 1) if per_set else s.shape[:-1]
+        z = torch.randn(*lead, self.latent, generator=generator).to(s.device)
+        return self.decode(s, a, z.expand(*s.shape[:-1], self.latent))
