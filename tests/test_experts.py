@@ -278,3 +278,44 @@ def test_entropy_and_update_settings_are_checked_and_old_configs_read_as_the_def
         ExpertConfig(train_freq=0)
     old = {k: v for k, v in TINY.to_json().items() if k not in ("ent_coef", "train_freq", "gradient_steps")}
     assert config_identity(old) == TINY.identity()
+
+
+@pytest.mark.parametrize("algo", ["crossq", "tqc"])
+def test_crossq_and_tqc_train_resume_and_export_the_librarys_policy(algo, tmp_path):
+    """SBX's CrossQ (batch-renormalised actor and critics, past its renorm warm-up here) and TQC: the
+    state round-trips through a resume, and the plain actor (CrossQ's renorm folded into its Dense
+    layers) acts as the library's deterministic policy."""
+    pytest.importorskip("sbx")
+    from metadiffuser.envs import get_family
+    from metadiffuser.experts.sac import TaskSamplingEnv, make_model
+    from metadiffuser.experts.sbx_backend import state_tensors
+    from metadiffuser.experts.train_state import load_train_state
+
+    extra = {"renorm_warmup": 50, "critic_hidden": (32, 32)} if algo == "crossq" else {"layer_norm": True, "dropout": 0.01}
+    cfg = ExpertConfig(**{**SBX_TINY.to_json(), "hidden": TINY.hidden, "algo": algo, **extra})
+    train_expert(cfg, tmp_path, log=lambda *_: None, progress=False)
+    family = get_family("hopper-param")
+    model = make_model(cfg, TaskSamplingEnv(family, 0), "cpu")
+    load_train_state(tmp_path / "train_state.safetensors", model, cfg)
+    assert_actor_matches(model, tmp_path / "snapshots" / "step_00000400.safetensors", family)
+    if algo == "crossq":  # the running statistics are part of the state, and they moved
+        stats = [k for k in state_tensors(model) if "batch_stats" in k and k.endswith("['mean']")]
+        assert stats and any(state_tensors(model)[k].abs().sum() > 0 for k in stats)
+    train_expert(ExpertConfig(**{**cfg.to_json(), "hidden": TINY.hidden, "steps": 600}), tmp_path, log=lambda *_: None, progress=False)
+    assert [r["step"] for r in read_progress(tmp_path)] == [200, 400, 600]
+    with pytest.raises(ValueError, match="another config"):  # plain SAC cannot continue it
+        train_expert(ExpertConfig(**{**SBX_TINY.to_json(), "hidden": TINY.hidden, "steps": 800}), tmp_path, log=lambda *_: None, progress=False)
+
+
+def test_learner_settings_are_checked_and_old_configs_read_as_plain_sac():
+    from metadiffuser.experts.config import config_identity
+
+    with pytest.raises(ValueError, match="algo"):
+        ExpertConfig(backend="sbx", algo="droq")
+    for bad in ({"algo": "crossq"}, {"layer_norm": True}, {"critic_hidden": (256, 256)}):
+        with pytest.raises(ValueError, match="backend sbx"):
+            ExpertConfig(backend="sb3", **bad)
+    with pytest.raises(ValueError, match="dropout"):
+        ExpertConfig(backend="sbx", dropout=1.5)
+    old = {k: v for k, v in SBX_TINY.to_json().items() if k not in ("algo", "critic_hidden", "layer_norm", "dropout", "renorm_warmup")}
+    assert config_identity(old) == SBX_TINY.identity() != ExpertConfig(**{**SBX_TINY.to_json(), "algo": "tqc"}).identity()

@@ -149,7 +149,7 @@ class _CutWriter(StopAt):
 
 
 def test_train_seconds_count_every_process_a_stage_ran_in(tmp_path, monkeypatch):
-    from metadiffuser import resume, runs
+    from metadiffuser import resume, runs, stage
     from metadiffuser.checkpoint import read_meta
     from metadiffuser.cli import main
     from metadiffuser.methods.planner_agent import pretrain
@@ -162,7 +162,7 @@ def test_train_seconds_count_every_process_a_stage_ran_in(tmp_path, monkeypatch)
     assert resume.saved_seconds(state) == 0.0
     with monkeypatch.context() as m:
         m.setattr(resume, "time", _Clock())
-        m.setattr(runs, "tb_writer", lambda path: _CutWriter(50))
+        m.setattr(stage, "tb_writer", lambda path: _CutWriter(50))
         with pytest.raises(Boom):
             pretrain(cfg, run, 0, log=lambda *a: None, progress=False)
     before = resume.saved_seconds(state)

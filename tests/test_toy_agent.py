@@ -12,7 +12,6 @@ import dataclasses
 import numpy as np
 import torch
 
-from metadiffuser.checkpoint import save_checkpoint
 from metadiffuser.config import Config
 from metadiffuser.evaluation.rollout import BatchPolicy
 from metadiffuser.loading import train_data
@@ -20,22 +19,21 @@ from metadiffuser.methods import registry
 from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.pipeline import run_all
 from metadiffuser.presets import make_config
-from metadiffuser.runs import RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta
+from metadiffuser.runs import RunDir, family_of, load_stage_checkpoint, locked
 from metadiffuser.runtime import Log
+from metadiffuser.stage import StageJob
 
 SECTIONS = ("data",)
 
 
 @locked("mean_action")
 def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
-    ckpt = run.ckpt(seed, "mean_action")
-    h = hash_if_pending(cfg, ckpt, "mean-action", SECTIONS, force, log, "train")
-    if h is None:
+    job = StageJob(cfg, run, seed, "mean-action", "mean_action", SECTIONS, force, log, progress)
+    if not job.pending():
         return
     family, _, by_q = train_data(cfg, run)
     actions = np.concatenate([e.actions for ds in by_q["expert"] for e in ds.episodes])
-    save_checkpoint(ckpt, {"mean_action": torch.from_numpy(actions.mean(0))}, stage_meta("mean-action", cfg, seed, family, SECTIONS, h, 0.0))
-    log(f"[train] mean-action seed {seed} -> {ckpt}")
+    job.save({"mean_action": torch.from_numpy(actions.mean(0))}, job.meta(family, 0.0))
 
 
 class MeanActionAgent:

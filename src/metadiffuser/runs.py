@@ -1,5 +1,6 @@
 """Run-directory bookkeeping: the layout, one-process-per-stage locks, the config guard, the
-checks that a stage checkpoint matches the config, and reuse of another run's outputs.
+check that a stage checkpoint matches the config, and reuse of another run's outputs (a training
+stage's own prologue and save: `stage.StageJob`).
 
     <out>/config.json                      the full config of the run
     <out>/data/                            Minari datasets + index.json (collect)
@@ -16,8 +17,7 @@ from __future__ import annotations
 import functools
 import json
 import shutil
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Concatenate, ParamSpec, TypeVar
 
@@ -28,8 +28,8 @@ from metadiffuser.config import RUNTIME_KEYS, Config, config_from_json
 from metadiffuser.data.episodes import DatasetError
 from metadiffuser.data.storage import read_index
 from metadiffuser.envs import TaskFamily, get_family
-from metadiffuser.resume import StageLock, TrainRuntime, clear_state, saved_seconds
-from metadiffuser.runtime import Log, resolve_device, tb_writer
+from metadiffuser.resume import StageLock
+from metadiffuser.runtime import Log
 
 CONTEXT_SECTIONS = ("data", "context")
 
@@ -133,63 +133,6 @@ def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[st
         current = {n: json.loads(json.dumps(cfg.section(n))) for n in stored}
         diff = config_diff(stored, current) or [f"env or a section not recorded in the checkpoint ({', '.join(sections)})"]
         raise CheckpointError(f"{path} was trained with another config; it differs in {'; '.join(diff)}") from None
-
-
-def stage_meta(kind: str, cfg: Config, seed: int, family: TaskFamily, sections: tuple[str, ...], config_hash: str, train_seconds: float, **extra: object) -> dict:
-    """The JSON metadata every stage checkpoint carries: what made it, with which config
-    (`config_hash` = `cfg.section_hash(*sections)`, which the stage already computed) and how long it
-    trained (`train_seconds`: its runtime's `rt.seconds()`, which counts a resumed stage's earlier processes)."""
-    return {
-        "kind": kind,
-        "config_hash": config_hash,
-        "env": cfg.env,
-        "seed": seed,
-        "obs_dim": family.obs_dim,
-        "act_dim": family.act_dim,
-        **extra,
-        "sections": {n: cfg.section(n) for n in sections},
-        "train_seconds": train_seconds,
-    }
-
-
-def is_done(ckpt: Path, kind: str, cfg: Config, sections: tuple[str, ...], force: bool) -> bool:
-    """True if `ckpt` exists and was made with this config; a checkpoint of another config is
-    never silently overwritten (the run directory's config guard normally stops that earlier)."""
-    if force or not ckpt.exists():
-        return False
-    try:
-        load_stage_checkpoint(cfg, ckpt, kind, sections)
-        return True
-    except CheckpointError as e:
-        raise CheckpointError(f"{e}. Use another --out, or --force to replace it") from None
-
-
-def hash_if_pending(cfg: Config, ckpt: Path, kind: str, sections: tuple[str, ...], force: bool, log: Log, label: str) -> str | None:
-    """The config hash a stage trains with, or None (and a log line) when `ckpt` already holds
-    this config's result."""
-    if is_done(ckpt, kind, cfg, sections, force):
-        log(f"[{label}] {ckpt} matches the config; skipping")
-        return None
-    return cfg.section_hash(*sections)
-
-
-@contextmanager
-def training(cfg: Config, run: RunDir, seed: int, stage: str, section_hash: str, generator: torch.Generator, force: bool, progress: bool) -> Iterator[TrainRuntime]:
-    """The runtime of one stage's training: its TensorBoard writer (closed afterwards) and its
-    resumable state, started afresh with `force` and removed only when the body finished (it
-    writes the stage's checkpoint), so a failure leaves the state to resume from. The runtime
-    starts its clock here with what a resumed stage trained before (`saved_seconds`), so
-    `rt.seconds()` counts every process the stage ran in."""
-    state = run.state(seed, stage)
-    if force:
-        clear_state(state)
-    writer = tb_writer(run.tb(f"seed_{seed}/{stage}"))
-    earlier = saved_seconds(state)
-    try:
-        yield TrainRuntime(generator, resolve_device(cfg.device), writer, progress, state, section_hash, cfg.save_every, earlier_seconds=earlier)
-    finally:
-        writer.close()
-    clear_state(state)
 
 
 def save_config(run: RunDir, cfg: Config, force: bool = False) -> None:

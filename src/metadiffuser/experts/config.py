@@ -40,6 +40,16 @@ class ExpertConfig:
     # collect 2 episodes, then update 200 times (one update per 2 env steps: train_freq 2).
     train_freq: int = 1
     gradient_steps: int = 1
+    # The learner (SBX only beyond "sac"): "crossq", batch-renormalised critics and no target network
+    # (Bhatt et al., 2024); "tqc", truncated quantile critics. `critic_hidden` sizes the critics apart
+    # from the actor (empty: as `hidden`); `layer_norm` and `dropout` on the critics with
+    # `gradient_steps` > `train_freq` is DroQ's high update-to-data recipe. CrossQ's batch renorm
+    # uses plain batch statistics for its first `renorm_warmup` updates.
+    algo: str = "sac"
+    critic_hidden: tuple[int, ...] = ()
+    layer_norm: bool = False
+    dropout: float = 0.0
+    renorm_warmup: int = 100_000
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -54,6 +64,13 @@ class ExpertConfig:
         sac_ent_coef(self.ent_coef)
         if self.train_freq < 1 or self.gradient_steps < 1:
             raise ValueError(f"train_freq and gradient_steps must be >= 1, got {self.train_freq} and {self.gradient_steps}")
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown expert algo {self.algo!r}; choose from {ALGOS}")
+        sbx_only = {"algo": self.algo != "sac", "critic_hidden": bool(self.critic_hidden), "layer_norm": self.layer_norm, "dropout": self.dropout != 0.0}
+        if self.backend != "sbx" and any(sbx_only.values()):
+            raise ValueError(f"{[k for k, v in sbx_only.items() if v]} need --backend sbx (stable-baselines3 has plain SAC only)")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 
     def identity(self) -> dict:
         """What a resumed run must share with the run it continues (it may train longer)."""
@@ -62,8 +79,21 @@ class ExpertConfig:
 
 RESUMABLE_KEYS = ("steps", "eval_every", "threads", "device")
 # What a stored config that predates a field meant by its absence.
-LEGACY_DEFAULTS = {"backend": "sb3", "train_shaping": "", "task_pool": "sampled", "ent_coef": "auto", "train_freq": 1, "gradient_steps": 1}
+LEGACY_DEFAULTS = {
+    "backend": "sb3",
+    "train_shaping": "",
+    "task_pool": "sampled",
+    "ent_coef": "auto",
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "algo": "sac",
+    "critic_hidden": [],
+    "layer_norm": False,
+    "dropout": 0.0,
+    "renorm_warmup": 100_000,
+}
 BACKENDS = ("sb3", "sbx")
+ALGOS = ("sac", "crossq", "tqc")
 SHAPINGS = ("", "healthy")
 TASK_POOLS = ("sampled", "family")
 

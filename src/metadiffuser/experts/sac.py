@@ -132,7 +132,7 @@ def actor_snapshot(model, family: MujocoFamily, cfg: ExpertConfig) -> SquashedGa
 
 
 def make_model(cfg: ExpertConfig, env: gym.Env, device: str | torch.device):
-    """A fresh SAC of the configured backend (same hyperparameters for both)."""
+    """A fresh learner of the configured backend and algo (SAC: the same hyperparameters in both backends)."""
     kwargs: dict[str, Any] = dict(
         learning_rate=cfg.lr,
         buffer_size=max(cfg.steps, 1),
@@ -143,11 +143,28 @@ def make_model(cfg: ExpertConfig, env: gym.Env, device: str | torch.device):
         ent_coef=sac_ent_coef(cfg.ent_coef),
         train_freq=cfg.train_freq,
         gradient_steps=cfg.gradient_steps,
-        policy_kwargs={"net_arch": list(cfg.hidden)},
+        policy_kwargs=policy_kwargs(cfg),
         seed=cfg.seed,
         verbose=0,
     )
-    return backend(cfg.backend).make(env, device, cfg.threads, **kwargs)
+    if cfg.algo == "crossq":
+        del kwargs["tau"]  # no target network
+    return backend(cfg.backend).make(env, device, cfg.threads, algo=cfg.algo, **kwargs)
+
+
+def policy_kwargs(cfg: ExpertConfig) -> dict[str, Any]:
+    """The network settings of the configured learner; plain SAC keeps the one list it always had."""
+    arch: list[int] | dict[str, list[int]] = list(cfg.hidden)
+    if cfg.critic_hidden:
+        arch = {"pi": list(cfg.hidden), "qf": list(cfg.critic_hidden)}
+    out: dict[str, Any] = {"net_arch": arch}
+    if cfg.layer_norm:
+        out["layer_norm"] = True
+    if cfg.dropout:
+        out["dropout_rate"] = cfg.dropout
+    if cfg.algo == "crossq":
+        out["renorm_warmup_steps"] = cfg.renorm_warmup
+    return out
 
 
 def train_expert(cfg: ExpertConfig, out: Path, log: Log = print, progress: bool = True) -> Path:
@@ -176,7 +193,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log: Log = print, progress: bool 
     record_process(out, start)
     writer = tb_writer(out / "tb")
     progress_file = out / "progress.jsonl"
-    bar = tqdm(total=cfg.steps, initial=start, desc=f"SAC {cfg.env}", disable=not progress, mininterval=2.0)
+    bar = tqdm(total=cfg.steps, initial=start, desc=f"{cfg.algo.upper()} {cfg.env}", disable=not progress, mininterval=2.0)
     t0 = time.time()
 
     class Monitor(BaseCallback):

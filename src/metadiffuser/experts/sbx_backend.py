@@ -17,7 +17,11 @@ from torch import nn
 
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor
 
-STATES = ("actor_state", "qf_state", "ent_coef_state", "key")
+# The training-state trees each learner keeps on its policy (CrossQ: no target network, batch
+# statistics inside its states; TQC: one state per quantile critic), then on the model itself.
+POLICY_STATES = ("actor_state", "qf_state", "qf1_state", "qf2_state")
+MODEL_STATES = ("ent_coef_state", "key")
+BATCH_RENORM_EPS = 1e-3  # sbx.common.jax_layers.BatchRenorm's epsilon
 
 
 def limit_threads(threads: int) -> None:
@@ -27,14 +31,15 @@ def limit_threads(threads: int) -> None:
 
 
 def _states(model) -> dict:
-    return {"actor_state": model.policy.actor_state, "qf_state": model.policy.qf_state, "ent_coef_state": model.ent_coef_state, "key": model.key}
+    """Every state tree of the model, by name (SAC's names are those of checkpoints written before
+    other learners existed, so those resume unchanged)."""
+    out = {name: getattr(model.policy, name) for name in POLICY_STATES if hasattr(model.policy, name)}
+    return out | {name: getattr(model, name) for name in MODEL_STATES}
 
 
 def _set_states(model, states: dict) -> None:
-    model.policy.actor_state = states["actor_state"]
-    model.policy.qf_state = states["qf_state"]
-    model.ent_coef_state = states["ent_coef_state"]
-    model.key = states["key"]
+    for name, tree in states.items():
+        setattr(model.policy if name in POLICY_STATES else model, name, tree)
 
 
 def state_tensors(model) -> dict[str, torch.Tensor]:
@@ -69,23 +74,45 @@ def load_state_tensors(model, tensors: dict[str, torch.Tensor], groups: dict | N
     _set_states(model, restored)
 
 
-def make(env, device, threads: int, **kwargs):
+def make(env, device, threads: int, algo: str = "sac", **kwargs):
     limit_threads(threads)
     try:
-        from sbx import SAC
+        import sbx
     except ImportError as e:
         raise ImportError("the sbx backend needs `pip install sbx-rl` (or choose --backend sb3)") from e
-    return SAC("MlpPolicy", env, **kwargs)  # JAX places itself; `device` is SB3's
+    learner = {"sac": sbx.SAC, "crossq": sbx.CrossQ, "tqc": sbx.TQC}[algo]
+    return learner("MlpPolicy", env, **kwargs)  # JAX places itself; `device` is SB3's
+
+
+def _dense_layers(model, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The actor's Dense layers (trunk..., mean, log_std) as ([in, out] kernel, bias), with any batch
+    renorm (CrossQ: before each Dense of the trunk, in its evaluation form, an affine map from the
+    running statistics) folded into the Dense that follows it."""
+    state = model.policy.actor_state
+    params = state.params.get("params", state.params)  # SAC / TQC nest them once more than CrossQ
+    dense = [(np.asarray(params[f"Dense_{i}"]["kernel"], np.float64), np.asarray(params[f"Dense_{i}"]["bias"], np.float64)) for i in range(n)]
+    if "BatchRenorm_0" not in params:
+        return dense
+    stats = state.batch_stats
+
+    def affine(i: int) -> tuple[np.ndarray, np.ndarray]:
+        bn, st = params[f"BatchRenorm_{i}"], stats[f"BatchRenorm_{i}"]
+        a = np.asarray(bn["scale"], np.float64) / np.sqrt(np.asarray(st["var"], np.float64) + BATCH_RENORM_EPS)
+        return a, np.asarray(bn["bias"], np.float64) - np.asarray(st["mean"], np.float64) * a
+
+    out = []
+    for i, (w, b) in enumerate(dense):
+        a, c = affine(min(i, n - 2))  # the last renorm feeds both heads
+        out.append((a[:, None] * w, b + c @ w))
+    return out
 
 
 def actor_from_sbx(model, in_dim: int, act_dim: int, hidden: tuple[int, ...]) -> SquashedGaussianActor:
     """The plain torch actor with SBX's weights (flax Dense kernels are [in, out]: transposed)."""
-    params = model.policy.actor_state.params["params"]
-    dense = [params[f"Dense_{i}"] for i in range(len(hidden) + 2)]  # trunk..., mean, log_std
     actor = SquashedGaussianActor(in_dim, act_dim, hidden)
     dst = [m for m in actor.trunk if isinstance(m, nn.Linear)] + [actor.mu, actor.log_std]
     with torch.no_grad():
-        for d, s in zip(dst, dense):
-            d.weight.copy_(torch.from_numpy(np.asarray(s["kernel"]).T.copy()))
-            d.bias.copy_(torch.from_numpy(np.asarray(s["bias"]).copy()))
+        for d, (w, b) in zip(dst, _dense_layers(model, len(hidden) + 2)):
+            d.weight.copy_(torch.from_numpy(w.T.astype(np.float32)))
+            d.bias.copy_(torch.from_numpy(b.astype(np.float32)))
     return actor

@@ -45,8 +45,11 @@ def _load_sb3_tensors(model, tensors: dict[str, torch.Tensor], groups: dict) -> 
             model.log_ent_coef.copy_(tensors["log_ent_coef"])
 
 
-def _make_sb3(env, device, threads: int, **kwargs):
+def _make_sb3(env, device, threads: int, algo: str = "sac", **kwargs):
     from stable_baselines3 import SAC
+
+    if algo != "sac":
+        raise ValueError(f"the sb3 backend trains SAC only, not {algo!r}: use --backend sbx")
 
     return SAC("MlpPolicy", env, device=device, **kwargs)
 
@@ -59,7 +62,7 @@ def _sb3_actor(model, in_dim: int, act_dim: int, hidden: tuple[int, ...]) -> Squ
 class Backend:
     """What differs between the SAC libraries: building the model, exporting its actor, and its state."""
 
-    make: Callable[..., Any]  # (env, device, threads, **SAC kwargs) -> model
+    make: Callable[..., Any]  # (env, device, threads, algo=..., **learner kwargs) -> model
     actor: Callable[..., SquashedGaussianActor]  # (model, in_dim, act_dim, hidden) -> the plain actor
     state: Callable[[Any], tuple[dict[str, torch.Tensor], dict]]  # model -> (tensors, optimiser param groups)
     load_state: Callable[[Any, dict[str, torch.Tensor], dict], None]

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from metadiffuser.checkpoint import module_tensors, save_checkpoint
+from metadiffuser.checkpoint import module_tensors
 from metadiffuser.config import Config
 from metadiffuser.context.ground_truth import gt_contexts
 from metadiffuser.context.models import ContextModel
@@ -28,8 +28,9 @@ from metadiffuser.methods.generators import window_return_model
 from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.planning.agent import ContextSource, PlannerAgent
 from metadiffuser.planning.planner import Planner
-from metadiffuser.runs import CONTEXT_SECTIONS, RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
+from metadiffuser.runs import CONTEXT_SECTIONS, RunDir, family_of, load_stage_checkpoint, locked
 from metadiffuser.runtime import Log, resolve_device, seed_everything
+from metadiffuser.stage import StageJob
 
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
 
@@ -42,20 +43,17 @@ def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log 
 def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log: Log, progress: bool) -> None:
     """Trains the context model of `cfg.context` (its encoder's objective) -> seed_<s>/<name>.safetensors;
     the TD agents keep theirs under their own name, beside a planner's."""
-    ckpt = run.ckpt(seed, name)
-    h = hash_if_pending(cfg, ckpt, "context", CONTEXT_SECTIONS, force, log, "pretrain")
-    if h is None:
+    job = StageJob(cfg, run, seed, "context", name, CONTEXT_SECTIONS, force, log, progress, "pretrain")
+    if not job.pending():
         return
     family, tasks, by_q = train_data(cfg, run)
     norms = fit_normalizers([ds for q in by_q for ds in by_q[q]])
     windows, trans = context_data(cfg, family, by_q, norms)
     enc = encoder_of(cfg)
     fixed_z = gt_contexts(family, tasks, cfg.context.z_dim) if enc.ground_truth else None
-    with training(cfg, run, seed, name, h, seed_everything(seed), force, progress) as rt:
+    with job.training(seed_everything(seed)) as rt:
         model = pretrain_context(cfg.context, windows, trans, family.obs_dim, family.act_dim, rt, fixed_z, enc.build, enc.objective)
-        meta = stage_meta("context", cfg, seed, family, CONTEXT_SECTIONS, h, rt.seconds(), context=asdict(cfg.context))
-        save_checkpoint(ckpt, {**module_tensors(model, "model"), **norms.state_dict()}, meta)
-    log(f"[pretrain] seed {seed}: {meta['train_seconds']:.1f}s -> {ckpt}")
+        job.save({**module_tensors(model, "model"), **norms.state_dict()}, job.meta(family, rt.seconds(), context=asdict(cfg.context)))
 
 
 RAW = "raw"  # prefix of a snapshot's raw (non-EMA) weights
@@ -70,9 +68,8 @@ def training_z_bank(cfg: Config, family: TaskFamily, tasks: list[Task], context:
 
 @locked("train")
 def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
-    ckpt = run.ckpt(seed, "diffusion")
-    h = hash_if_pending(cfg, ckpt, "diffusion", DIFFUSION_SECTIONS, force, log, "train")
-    if h is None:
+    job = StageJob(cfg, run, seed, "diffusion", "diffusion", DIFFUSION_SECTIONS, force, log, progress)
+    if not job.pending():
         return
     context, norms = context_of(cfg, run, seed, resolve_device(cfg.device))
     family, tasks, by_q = train_data(cfg, run)
@@ -83,29 +80,26 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = p
     extra, reward_seconds = {}, 0.0
     if cfg.context.reward_arch == "unet":  # J's model, on the same z bank; its own generator, so the mlp runs stay as they were
         returns = return_windows([[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))], norms, cfg.diffusion.horizon, family.obs_dim, family.act_dim)
-        with training(cfg, run, seed, "window_reward", h, seed_everything(seed + 4), force, progress) as rt:
+        with job.training(seed_everything(seed + 4), state="window_reward") as rt:
             wr = train_window_return(window_return_model(cfg, family.obs_dim, family.act_dim), returns, z_bank, cfg.context.steps, cfg.context.lr, 256, rt)
             reward_seconds = rt.seconds()  # J's model is trained for this stage: its checkpoint counts the time
         extra = module_tensors(wr, "window_reward")
 
-    with training(cfg, run, seed, "diffusion", h, gen, force, progress) as rt:
+    with job.training(gen) as rt:
 
         def meta(**more: object) -> dict:
-            seconds = reward_seconds + rt.seconds()
-            return stage_meta("diffusion", cfg, seed, family, DIFFUSION_SECTIONS, h, seconds, z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion), **more)
+            return job.meta(family, reward_seconds + rt.seconds(), z_dim=cfg.context.z_dim, diffusion=asdict(cfg.diffusion), **more)
 
         def keep_snapshot(step: int, modules: dict) -> None:
             # what the finished checkpoint would hold at this step: the EMA weights where the trainer keeps
             # them (diffusion), else its model (CVAE); beside an EMA, the raw weights too (eval.weights raw)
             model = modules["ema"] if "ema" in modules else modules["model"]
             raw = module_tensors(modules["model"], RAW) if "ema" in modules else {}
-            save_checkpoint(run.snapshot(seed, "diffusion", step), {**module_tensors(model, "ema"), **raw, **extra, **norms.state_dict()}, meta(snapshot_step=step))
+            job.save({**module_tensors(model, "ema"), **raw, **extra, **norms.state_dict()}, meta(snapshot_step=step), run.snapshot(seed, "diffusion", step))
 
         rt = replace(rt, snapshot_every=cfg.snapshot_every, on_snapshot=keep_snapshot)
         model = generator_of(cfg).train(cfg.diffusion, plans, z_bank, family.obs_dim, family.act_dim, rt)
-        final = meta()
-        save_checkpoint(ckpt, {**module_tensors(model, "ema"), **extra, **norms.state_dict()}, final)
-    log(f"[train] seed {seed}: {final['train_seconds']:.1f}s -> {ckpt}")
+        job.save({**module_tensors(model, "ema"), **extra, **norms.state_dict()}, meta())
 
 
 def test_context_source(cfg: Config, family: TaskFamily, planner: Planner) -> ContextSource:

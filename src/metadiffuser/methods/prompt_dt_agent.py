@@ -7,23 +7,23 @@ import numpy as np
 import torch
 
 from metadiffuser.baselines.prompt_dt import PromptDT, PromptDTAgent, Segments, train_prompt_dt
-from metadiffuser.checkpoint import load_module, module_tensors, save_checkpoint
+from metadiffuser.checkpoint import load_module, module_tensors
 from metadiffuser.config import Config
 from metadiffuser.data.normalizer import Normalizer
 from metadiffuser.data.prepare import fit_normalizers
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.methods.specs import AgentSpec
-from metadiffuser.runs import RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
+from metadiffuser.runs import RunDir, family_of, load_stage_checkpoint, locked
 from metadiffuser.runtime import Log, seed_everything
+from metadiffuser.stage import StageJob
 
 SECTIONS = ("data", "prompt_dt")
 
 
 @locked("prompt_dt")
 def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
-    ckpt = run.ckpt(seed, "prompt_dt")
-    h = hash_if_pending(cfg, ckpt, "prompt-dt", SECTIONS, force, log, "train")
-    if h is None:
+    job = StageJob(cfg, run, seed, "prompt-dt", "prompt_dt", SECTIONS, force, log, progress)
+    if not job.pending():
         return
     family = family_of(cfg)
     expert = load_datasets(run.data, family, family.train_tasks(), "expert")
@@ -32,12 +32,11 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = p
     scale = float(max(np.abs(returns).max(), 1e-6))
     segments = Segments.from_datasets(expert, obs_norm, scale)
     model = PromptDT(family.obs_dim, family.act_dim, cfg.prompt_dt, family.episode_length)
-    with training(cfg, run, seed, "prompt_dt", h, seed_everything(seed + 2), force, progress) as rt:
+    with job.training(seed_everything(seed + 2)) as rt:
         model = train_prompt_dt(cfg.prompt_dt, segments, len(expert), model, rt)
         # a fixed target return, as the original's per-env constant
-        meta = stage_meta("prompt-dt", cfg, seed, family, SECTIONS, h, rt.seconds(), max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
-        save_checkpoint(ckpt, {**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
-    log(f"[train] prompt-dt seed {seed}: {meta['train_seconds']:.1f}s -> {ckpt}")
+        meta = job.meta(family, rt.seconds(), max_ep_len=family.episode_length, return_scale=scale, target_return=float(returns.max()))
+        job.save({**module_tensors(model, "model"), **obs_norm.state_dict("obs")}, meta)
 
 
 def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> PromptDTAgent:

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from metadiffuser.baselines.brac import Brac, BracPolicy, TanhGaussianPolicy, Transitions, train_brac
-from metadiffuser.checkpoint import load_module, module_tensors, save_checkpoint
+from metadiffuser.checkpoint import load_module, module_tensors
 from metadiffuser.config import Config, with_overrides
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.z_bank import learned_z_bank
@@ -33,8 +33,9 @@ from metadiffuser.loading import context_data, train_data
 from metadiffuser.methods.components import context_of
 from metadiffuser.methods.planner_agent import pretrain_to
 from metadiffuser.methods.specs import AgentSpec
-from metadiffuser.runs import RunDir, family_of, hash_if_pending, load_stage_checkpoint, locked, stage_meta, training
+from metadiffuser.runs import RunDir, family_of, load_stage_checkpoint, locked
 from metadiffuser.runtime import Log, resolve_device, seed_everything
+from metadiffuser.stage import StageJob
 
 SECTIONS = ("data", "context", "td")
 
@@ -114,9 +115,8 @@ def _spec(name: str) -> AgentSpec:
     @locked("train")
     def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
         cfg = agent_config(cfg, encoder)
-        ckpt = run.ckpt(seed, name)
-        h = hash_if_pending(cfg, ckpt, name, SECTIONS, force, log, "train")
-        if h is None:
+        job = StageJob(cfg, run, seed, name, name, SECTIONS, force, log, progress)
+        if not job.pending():
             return
         context, norms = context_of(cfg, run, seed, resolve_device(cfg.device), ctx_name)
         family, tasks, by_q = train_data(cfg, run)
@@ -125,11 +125,9 @@ def _spec(name: str) -> AgentSpec:
         z_bank = learned_z_bank(context, windows, len(tasks), len(cfg.context.train_qualities), cfg.td.z_bank, cfg.td.z_windows, gen)
         datasets = [ds for q in cfg.td.train_qualities for ds in load_datasets(run.data, family, tasks, q)]
         data = transitions_of(datasets, [k % len(tasks) for k in range(len(datasets))], norms.obs)  # quality-major
-        with training(cfg, run, seed, name, h, gen, force, progress) as rt:
+        with job.training(gen) as rt:
             model = train_brac(cfg.td, data, z_bank, Brac(family.obs_dim, family.act_dim, cfg.context.z_dim, cfg.td), rt)
-            meta = stage_meta(name, cfg, seed, family, SECTIONS, h, rt.seconds(), alpha=float(model.alpha))
-            save_checkpoint(ckpt, {**module_tensors(model.policy, "policy"), **norms.state_dict()}, meta)
-        log(f"[train] {name} seed {seed}: {meta['train_seconds']:.1f}s -> {ckpt}")
+            job.save({**module_tensors(model.policy, "policy"), **norms.state_dict()}, job.meta(family, rt.seconds(), alpha=float(model.alpha)))
 
     def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> TDAgent:
         cfg = agent_config(cfg, encoder)
