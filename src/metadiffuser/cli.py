@@ -26,11 +26,25 @@ from pathlib import Path
 import tyro
 
 from metadiffuser import pipeline
+from metadiffuser.commands.bench import main as bench_main
+from metadiffuser.commands.visualize import main as visualize_main
 from metadiffuser.config import PRESETS, RUNTIME_KEYS, Config
+from metadiffuser.evaluation.report import markdown_table, read_results, summarize, summary_columns
+from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment, select_arms
+from metadiffuser.experiments.jobs import RayExecutor
+from metadiffuser.experiments.runner import publish_tables, run_experiment
+from metadiffuser.experiments.summary import write_summary
+from metadiffuser.experts.command import main as expert_main
 from metadiffuser.methods.registry import agent_of
 from metadiffuser.presets import make_config
 from metadiffuser.resume import StageBusy
 from metadiffuser.runs import RunDir, check_data, load_config, save_config
+from metadiffuser.runtime import set_threads
+
+
+def _wants_help(argv: list[str]) -> bool:
+    return "-h" in argv or "--help" in argv
+
 
 STAGES = ("run", "collect", "pretrain", "train", "evaluate")
 
@@ -45,10 +59,6 @@ def _base_config(run: RunDir | None, env: str | None, preset: str | None, config
 
 def _parse_config(base: Config, argv: list[str], prog: str) -> Config:
     return tyro.cli(Config, default=base, args=argv, prog=prog, config=(tyro.conf.FlagConversionOff,))
-
-
-def _wants_help(argv: list[str]) -> bool:
-    return "-h" in argv or "--help" in argv
 
 
 def _default_out(cfg: Config) -> Path:
@@ -82,7 +92,6 @@ def stage_main(stage: str, argv: list[str]) -> int:
         print(pipeline.write_report(cfg, run, records))
         print(f"\nrun directory: {run.root}")
         return 0
-    from metadiffuser.runtime import set_threads
 
     set_threads(cfg.threads)
     if stage == "collect":
@@ -108,8 +117,6 @@ def stage_main(stage: str, argv: list[str]) -> int:
 
 
 def report_main(argv: list[str]) -> int:
-    from metadiffuser.evaluation.report import markdown_table, read_results, summarize, summary_columns
-
     p = argparse.ArgumentParser(prog="metadiffuser report", description="Summarise results.json files of one or more runs, or (--summary) the published tables")
     p.add_argument("runs", nargs="*", type=Path)
     p.add_argument("--tag", default="")
@@ -120,7 +127,6 @@ def report_main(argv: list[str]) -> int:
     )
     args = p.parse_args(argv)
     if args.summary is not None:
-        from metadiffuser.experiments.summary import write_summary
 
         print(write_summary(args.summary))
         return 0
@@ -167,11 +173,6 @@ def experiment_parser(prog: str, experiments: dict) -> argparse.ArgumentParser:
 
 
 def experiment_main(argv: list[str]) -> int:
-    from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment, select_arms
-    from metadiffuser.experiments.jobs import RayExecutor
-    from metadiffuser.experiments.runner import publish_tables, run_experiment
-    from metadiffuser.runtime import set_threads
-
     if _wants_help(argv) and (not argv or argv[0].startswith("-")):
         print(experiment_parser("metadiffuser experiment NAME", EXPERIMENTS).format_help())
         return 0
@@ -195,86 +196,6 @@ def experiment_main(argv: list[str]) -> int:
     if known.publish is not None:
         for path in publish_tables(exp, cfg.env, out, known.publish):
             print(f"[experiment] published {path}")
-    return 0
-
-
-def bench_main(argv: list[str]) -> int:
-    from metadiffuser.commands.bench import bench_table, run_bench, training_steps_per_second, write_bench
-    from metadiffuser.runtime import set_threads
-
-    p = argparse.ArgumentParser(prog="metadiffuser bench", description="planning latency and return per solver setting of a trained run")
-    p.add_argument("--out", type=Path, required=True, help="the run directory")
-    p.add_argument(
-        "--settings",
-        nargs="+",
-        default=["ddpm", "ddim:10", "ddim:5", "dpm++2m:10", "dpm++2m:5", "ddim:10:warm0.3"],
-        help="solver[:steps][:warmF][:noguide] (F: re-plan from F*K, the previous plan re-noised; noguide: guide scale 0)",
-    )
-    p.add_argument("--base", default=None, help="the setting speed-ups are relative to (default: the first)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--warm-start", default="expert", help="warm-start data quality of the contexts")
-    p.add_argument("--episodes", type=int, default=None, help="episodes per test task (default: the run's)")
-    p.add_argument("--train-steps", type=int, default=30, help="diffusion training steps timed for throughput (0: skip)")
-    p.add_argument("--threads", type=int, default=0)
-    p.add_argument("--tag", default="")
-    args = p.parse_args(argv)
-    set_threads(args.threads)
-    rows = run_bench(args.out, args.settings, args.seed, args.warm_start, args.episodes)
-    cfg = load_config(RunDir(args.out))
-    tps = training_steps_per_second(cfg, RunDir(args.out), args.seed, args.train_steps) if args.train_steps > 0 else float("nan")
-    extra = {"base": args.base or args.settings[0], "train_steps_per_s": tps, "warm_start": args.warm_start, "seed": args.seed,
-             "episodes": args.episodes or cfg.eval.episodes_per_task}
-    path = write_bench(args.out, rows, extra, args.tag)
-    print(bench_table(rows, extra["base"]))
-    print(f"\n{tps:.1f} diffusion training steps/s; written to {path}")
-    return 0
-
-
-def visualize_main(argv: list[str]) -> int:
-    from metadiffuser.commands.visualize import visualize
-
-    p = argparse.ArgumentParser(prog="metadiffuser visualize", description="figures (and a video) of a trained run")
-    p.add_argument("--out", type=Path, required=True, help="the run directory")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--baseline", type=Path, default=None, help="another run (e.g. UDiffuser) drawn beside it on Point-Robot")
-    p.add_argument("--video", action="store_true", help="MuJoCo families: render one planned test episode (MP4 or GIF)")
-    p.add_argument("--max-tasks", type=int, default=10)
-    p.add_argument("--max-steps", type=int, default=None, help="cut the drawn episodes (and the video) after this many steps")
-    args = p.parse_args(argv)
-    visualize(args.out, args.seed, args.baseline, args.video, args.max_tasks, args.max_steps)
-    return 0
-
-
-def expert_main(argv: list[str]) -> int:
-    from metadiffuser.experts.config import ExpertConfig
-    from metadiffuser.experts.export import export_expert
-    from metadiffuser.experts.sac import default_expert_config, train_expert
-
-    if _wants_help(argv) and argv[0] not in ("train", "export"):
-        print("usage: metadiffuser expert train|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")
-        return 0
-    if not argv or argv[0] not in ("train", "export"):
-        print("metadiffuser expert: choose `train` or `export`", file=sys.stderr)
-        return 2
-    action, rest = argv[0], argv[1:]
-    pre = argparse.ArgumentParser(prog=f"metadiffuser expert {action}", add_help=False)
-    pre.add_argument("--env", default="cheetah-vel")
-    pre.add_argument("--out", type=Path, default=None)
-    pre.add_argument("--dest", type=Path, default=None, help="export: weights folder (default: the package's shipped weights)")
-    pre.add_argument("--quiet", action="store_true")
-    pre.add_argument("--rerank", type=int, default=3, help="export: evaluate the N best snapshots again, keep the best (0: off)")
-    known, rest = pre.parse_known_args(rest)
-    if _wants_help(rest):
-        print(pre.format_help())
-        if action == "export":
-            return 0
-    out = known.out or Path("runs") / "experts" / known.env
-    if action == "export":
-        export_expert(out, known.dest, rerank=known.rerank)
-        return 0
-    base = default_expert_config(known.env)
-    cfg = tyro.cli(ExpertConfig, default=base, args=rest, prog="metadiffuser expert train", config=(tyro.conf.FlagConversionOff,))
-    train_expert(cfg, out, progress=not known.quiet)
     return 0
 
 

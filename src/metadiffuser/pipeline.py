@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import functools
 import json
+import multiprocessing as mp
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 
@@ -66,8 +68,6 @@ def _map_jobs(fn, args: list, workers: int, desc: str, progress: bool) -> list:
     job seeds itself, so the result does not depend on the number of workers."""
     if workers <= 1:
         return [fn(a) for a in tqdm(args, desc=desc, mininterval=1.0, disable=not progress)]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"), initializer=torch.set_num_threads, initargs=(1,)) as pool:
         return list(tqdm(pool.map(fn, args), total=len(args), desc=desc, mininterval=1.0, disable=not progress))

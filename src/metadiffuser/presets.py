@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from metadiffuser.config import PRESETS, Config, with_overrides
+from metadiffuser.envs import get_family
 
 
 @dataclass(frozen=True)
@@ -192,7 +193,6 @@ for _name in ("ant-dir", "hopper-param", "walker-param"):
 
 def preset_layers(env: str, preset: str) -> list[dict]:
     """The override layers of `preset` for `env`, in the order they apply."""
-    from metadiffuser.envs import get_family
 
     family = get_family(env)  # fail early on an unknown env name
     if preset not in PRESETS:

@@ -10,6 +10,9 @@ whole cost.
 
 from __future__ import annotations
 
+import os
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -131,9 +134,6 @@ class StopRequest:
         self._old: dict = {}
 
     def __enter__(self) -> StopRequest:
-        import signal
-        import threading
-
         if threading.current_thread() is threading.main_thread():
             for name in self.SIGNALS:
                 sig = getattr(signal, name)
@@ -146,8 +146,6 @@ class StopRequest:
         self.requested = True
 
     def __exit__(self, *exc) -> None:
-        import signal
-
         for sig, old in self._old.items():
             signal.signal(sig, old)
 
@@ -258,8 +256,6 @@ class StageLock:
         self._fh: IO[str] | None = None
 
     def __enter__(self) -> StageLock:
-        import os
-
         try:
             import fcntl
         except ImportError:  # not POSIX: no locking

@@ -8,6 +8,7 @@ fraction of the Oracle's return on the same tasks.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import time
@@ -17,7 +18,10 @@ import torch
 
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import PlannerConfig
+from metadiffuser.data.prepare import plan_arrays
 from metadiffuser.data.storage import load_datasets
+from metadiffuser.diffusion.solvers import timesteps
+from metadiffuser.diffusion.train import train_diffusion
 from metadiffuser.evaluation.agent import meta_test
 from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
@@ -26,8 +30,9 @@ from metadiffuser.methods.components import context_of
 from metadiffuser.methods.registry import load_agent
 from metadiffuser.planning.agent import PlannerAgent
 from metadiffuser.planning.planner import Planner, solver_options
+from metadiffuser.resume import TrainRuntime
 from metadiffuser.runs import RunDir, family_of, load_config
-from metadiffuser.runtime import Log, resolve_device, seed_everything
+from metadiffuser.runtime import Log, resolve_device, seed_everything, set_threads
 
 
 def parse_setting(text: str) -> dict:
@@ -60,7 +65,6 @@ def network_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
 def guide_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
     """Milliseconds of the guide's networks (R and P, forward + one backward) one planning step
     needs: one gradient per guided denoising step, plus the final scoring of the candidates."""
-    from metadiffuser.diffusion.solvers import timesteps
 
     if planner.guide is None:
         return 0.0
@@ -82,13 +86,10 @@ def guide_ms(planner: Planner, n_envs: int, repeats: int = 5) -> float:
 
 def training_steps_per_second(cfg, run: RunDir, seed: int, steps: int = 30) -> float:
     """Diffusion training throughput with the run's config (fresh weights, the run's data)."""
-    from metadiffuser.diffusion.train import train_diffusion
-    from metadiffuser.resume import TrainRuntime
 
     device = resolve_device(cfg.device)
     context, norms = context_of(cfg, run, seed, device)
     family, tasks, by_q = train_data(cfg, run)
-    from metadiffuser.data.prepare import plan_arrays
 
     plans = plan_arrays(by_q["expert"], norms, cfg.diffusion.horizon, family.obs_dim)
     z_bank = torch.randn(len(tasks), 4, cfg.context.z_dim)
@@ -173,3 +174,32 @@ def write_bench(run_dir: Path, rows: list[dict], extra: dict, tag: str = "") -> 
     atomic_write_text(path, text)
     return path
 
+
+def main(argv: list[str]) -> int:
+    """`metadiffuser bench ARGS`."""
+    p = argparse.ArgumentParser(prog="metadiffuser bench", description="planning latency and return per solver setting of a trained run")
+    p.add_argument("--out", type=Path, required=True, help="the run directory")
+    p.add_argument(
+        "--settings",
+        nargs="+",
+        default=["ddpm", "ddim:10", "ddim:5", "dpm++2m:10", "dpm++2m:5", "ddim:10:warm0.3"],
+        help="solver[:steps][:warmF][:noguide] (F: re-plan from F*K, the previous plan re-noised; noguide: guide scale 0)",
+    )
+    p.add_argument("--base", default=None, help="the setting speed-ups are relative to (default: the first)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warm-start", default="expert", help="warm-start data quality of the contexts")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per test task (default: the run's)")
+    p.add_argument("--train-steps", type=int, default=30, help="diffusion training steps timed for throughput (0: skip)")
+    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--tag", default="")
+    args = p.parse_args(argv)
+    set_threads(args.threads)
+    rows = run_bench(args.out, args.settings, args.seed, args.warm_start, args.episodes)
+    cfg = load_config(RunDir(args.out))
+    tps = training_steps_per_second(cfg, RunDir(args.out), args.seed, args.train_steps) if args.train_steps > 0 else float("nan")
+    extra = {"base": args.base or args.settings[0], "train_steps_per_s": tps, "warm_start": args.warm_start, "seed": args.seed,
+             "episodes": args.episodes or cfg.eval.episodes_per_task}
+    path = write_bench(args.out, rows, extra, args.tag)
+    print(bench_table(rows, extra["base"]))
+    print(f"\n{tps:.1f} diffusion training steps/s; written to {path}")
+    return 0

@@ -3,6 +3,7 @@ RUN_DIR/figures, linked from report.md."""
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -101,3 +102,16 @@ def _link_in_report(run: RunDir, summary: dict) -> None:
         text += "| quantity | value |\n|---|---|\n" + "".join(f"| {k} | {v:.4g} |\n" for k, v in nums.items())
     atomic_write_text(path, text)
 
+
+def main(argv: list[str]) -> int:
+    """`metadiffuser visualize ARGS`."""
+    p = argparse.ArgumentParser(prog="metadiffuser visualize", description="figures (and a video) of a trained run")
+    p.add_argument("--out", type=Path, required=True, help="the run directory")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--baseline", type=Path, default=None, help="another run (e.g. UDiffuser) drawn beside it on Point-Robot")
+    p.add_argument("--video", action="store_true", help="MuJoCo families: render one planned test episode (MP4 or GIF)")
+    p.add_argument("--max-tasks", type=int, default=10)
+    p.add_argument("--max-steps", type=int, default=None, help="cut the drawn episodes (and the video) after this many steps")
+    args = p.parse_args(argv)
+    visualize(args.out, args.seed, args.baseline, args.video, args.max_tasks, args.max_steps)
+    return 0

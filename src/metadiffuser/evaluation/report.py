@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from metadiffuser.checkpoint import atomic_write_text
+
 RECORD_KEYS = ("env", "method", "warm_start", "seed", "mean_return", "std_return", "episodes", "oracle_return")
 
 
@@ -40,8 +42,6 @@ def fraction_of_oracle(mean: float, oracle: float) -> float:
 
 
 def write_results(path: Path, records: list[dict]) -> None:
-    from metadiffuser.checkpoint import atomic_write_text
-
     atomic_write_text(Path(path), json.dumps(records, indent=2))
 
 

@@ -31,10 +31,12 @@ import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from metadiffuser import pipeline
 from metadiffuser.config import RUNTIME_KEYS, Config, planner_identity
 from metadiffuser.evaluation.report import read_results
-from metadiffuser.runs import RunDir, load_config
-from metadiffuser.runtime import Log
+from metadiffuser.methods.registry import agent_of
+from metadiffuser.runs import RunDir, load_config, reuse_from, save_config
+from metadiffuser.runtime import Log, set_threads
 
 
 @dataclass(frozen=True)
@@ -118,7 +120,6 @@ def split_evaluation(cfg: Config, root: Path) -> tuple[Config, str]:
 
 def stage_names(cfg: Config) -> tuple[str, ...]:
     """The training stages of cfg's agent, in order (each a train job per seed)."""
-    from metadiffuser.methods.registry import agent_of
 
     return tuple(name for name, _ in agent_of(cfg).stages)
 
@@ -170,9 +171,6 @@ def tagged_evaluation(cfg: Config, base: Path, tag: str) -> list[Job]:
 
 def execute(job: Job, log: Log = print, progress: bool = True) -> str:
     """Run one job (in whatever process); returns its key."""
-    from metadiffuser import pipeline
-    from metadiffuser.runs import reuse_from, save_config
-    from metadiffuser.runtime import set_threads
 
     set_threads(job.cfg.threads)
     run = RunDir(job.run)

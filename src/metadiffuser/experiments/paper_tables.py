@@ -8,6 +8,8 @@ paper's fractions.
 
 from __future__ import annotations
 
+from metadiffuser.evaluation.report import fraction_of_oracle
+
 ENVS = ("point-robot", "ant-dir", "cheetah-dir", "cheetah-vel", "walker-param", "hopper-param")
 
 
@@ -156,7 +158,6 @@ def paper_value(table: str, env: str, column: str) -> float | None:
 
 def paper_fraction(table: str, env: str, column: str) -> float | None:
     """The paper's number as a fraction of its Oracle (oracle/x for negative returns)."""
-    from metadiffuser.evaluation.report import fraction_of_oracle
 
     v, o = paper_value(table, env, column), ORACLE.get(env)
     return None if v is None or o is None else fraction_of_oracle(v, o)

@@ -24,6 +24,7 @@ from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdo
 from metadiffuser.experiments.definitions import Arm, Experiment
 from metadiffuser.experiments.jobs import Job, LocalExecutor, eval_only, run_jobs, settings_diff, tagged_evaluation
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
+from metadiffuser.presets import make_config
 from metadiffuser.provenance import provenance_line
 from metadiffuser.runs import RunDir
 from metadiffuser.runtime import Log
@@ -130,7 +131,6 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict], arm
 
 def _settings_text(base: Config) -> str:
     """The planner / evaluation settings in which the table departs from its preset (e.g. a faster solver)."""
-    from metadiffuser.presets import make_config
 
     diff = settings_diff(make_config(base.env, base.preset), base)
     return " Planner / evaluation settings other than the preset's: " + ", ".join(f"{k} {v}" for k, v in diff) + "." if diff else ""

@@ -1,0 +1,43 @@
+"""`metadiffuser expert train|export`: train a family's SAC expert (resumable), ship its best snapshot."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import tyro
+
+from metadiffuser.experts.config import ExpertConfig
+from metadiffuser.experts.export import export_expert
+from metadiffuser.experts.sac import default_expert_config, train_expert
+
+
+def main(argv: list[str]) -> int:
+    """`metadiffuser expert train|export ARGS`."""
+    if any(a in ("-h", "--help") for a in argv) and argv[0] not in ("train", "export"):
+        print("usage: metadiffuser expert train|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")
+        return 0
+    if not argv or argv[0] not in ("train", "export"):
+        print("metadiffuser expert: choose `train` or `export`", file=sys.stderr)
+        return 2
+    action, rest = argv[0], argv[1:]
+    pre = argparse.ArgumentParser(prog=f"metadiffuser expert {action}", add_help=False)
+    pre.add_argument("--env", default="cheetah-vel")
+    pre.add_argument("--out", type=Path, default=None)
+    pre.add_argument("--dest", type=Path, default=None, help="export: weights folder (default: the package's shipped weights)")
+    pre.add_argument("--quiet", action="store_true")
+    pre.add_argument("--rerank", type=int, default=3, help="export: evaluate the N best snapshots again, keep the best (0: off)")
+    known, rest = pre.parse_known_args(rest)
+    if any(a in ("-h", "--help") for a in rest):
+        print(pre.format_help())
+        if action == "export":
+            return 0
+    out = known.out or Path("runs") / "experts" / known.env
+    if action == "export":
+        export_expert(out, known.dest, rerank=known.rerank)
+        return 0
+    base = default_expert_config(known.env)
+    cfg = tyro.cli(ExpertConfig, default=base, args=rest, prog="metadiffuser expert train", config=(tyro.conf.FlagConversionOff,))
+    train_expert(cfg, out, progress=not known.quiet)
+    return 0
