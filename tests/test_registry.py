@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from metadiffuser.config import Config, ContextConfig, DiffusionConfig
+from metadiffuser.methods.generators import WINDOW_RETURN
 from metadiffuser.methods.registry import AGENTS, ENCODERS, GENERATORS, agent_of, method_name
 from metadiffuser.presets import make_config
 
@@ -23,6 +24,7 @@ def test_registry_names_are_the_configs_choices():
     assert set(AGENTS) == _choices(Config, "agent")
     assert set(GENERATORS) == _choices(DiffusionConfig, "generator")
     assert set(ENCODERS) == _choices(ContextConfig, "encoder")
+    assert set(WINDOW_RETURN) == _choices(ContextConfig, "reward_arch")
 
 
 def test_every_agent_trains_and_loads():
@@ -57,7 +59,7 @@ def test_an_unknown_name_is_a_clear_error():
 
 def test_method_names_are_compared_only_in_the_registry():
     """A new method is one module and one registry line: nothing else may branch on a name."""
-    pattern = re.compile(r"""(\.agent|\.generator|\.encoder|\bencoder|\bgenerator|\bagent)\s*(==|!=|\bin\b)\s*[("']""")
+    pattern = re.compile(r"""(\.agent|\.generator|\.encoder|\.reward_arch|\bencoder|\bgenerator|\bagent)\s*(==|!=|\bin\b)\s*[("']""")
     hits = [
         f"{p.relative_to(SRC)}:{i}: {line.strip()}"
         for p in SRC.rglob("*.py")

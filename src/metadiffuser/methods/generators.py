@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from metadiffuser.baselines.cvae import CVAEPlanner, PlanCVAE, train_cvae
@@ -16,16 +18,33 @@ from metadiffuser.methods.specs import GeneratorSpec
 from metadiffuser.planning.planner import Planner
 
 
-def window_return_model(cfg: Config, obs_dim: int, act_dim: int) -> WindowReturnModel:
+def _unet_window_return(cfg: Config, obs_dim: int, act_dim: int) -> WindowReturnModel:
     """The appendix's U-Net half over an H-step plan window, at the generator's width."""
     return WindowReturnModel(cfg.diffusion.horizon, obs_dim + act_dim, cfg.context.z_dim, dim=cfg.diffusion.dim, dim_mults=tuple(cfg.diffusion.dim_mults))
 
 
+# `context.reward_arch` -> the separate model of J over a whole plan window it builds, trained beside
+# the generator; None: J is the context model's per-step R summed over the window (eq. 7).
+WINDOW_RETURN: dict[str, Callable[[Config, int, int], WindowReturnModel] | None] = {"mlp": None, "unet": _unet_window_return}
+
+
+def has_window_return(cfg: Config) -> bool:
+    return WINDOW_RETURN[cfg.context.reward_arch] is not None
+
+
+def fresh_window_return(cfg: Config, obs_dim: int, act_dim: int) -> WindowReturnModel:
+    """A fresh window-return model of the config's reward architecture (which must have one)."""
+    build = WINDOW_RETURN[cfg.context.reward_arch]
+    if build is None:
+        raise ValueError(f"context.reward_arch {cfg.context.reward_arch!r} has no window-return model")
+    return build(cfg, obs_dim, act_dim)
+
+
 def load_window_return(cfg: Config, tensors: dict, obs_dim: int, act_dim: int, device: torch.device) -> WindowReturnModel | None:
-    """The trained window-return model of a `reward_arch = unet` run (None for mlp)."""
-    if cfg.context.reward_arch != "unet":
+    """The trained window-return model of the run (None where its reward architecture has none)."""
+    if not has_window_return(cfg):
         return None
-    model = window_return_model(cfg, obs_dim, act_dim)
+    model = fresh_window_return(cfg, obs_dim, act_dim)
     load_module(model, tensors, "window_reward")
     return model.to(device).eval()
 

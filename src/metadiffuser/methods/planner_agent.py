@@ -24,7 +24,7 @@ from metadiffuser.envs import Task, TaskFamily
 from metadiffuser.evaluation.rollout import infer_contexts
 from metadiffuser.loading import context_data, train_data
 from metadiffuser.methods.components import context_of, encoder_of, generator_of
-from metadiffuser.methods.generators import window_return_model
+from metadiffuser.methods.generators import fresh_window_return, has_window_return
 from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.planning.agent import ContextSource, PlannerAgent
 from metadiffuser.planning.planner import Planner
@@ -78,10 +78,10 @@ def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = p
     gen = seed_everything(seed + 1)
     z_bank = training_z_bank(cfg, family, tasks, context, windows, gen)
     extra, reward_seconds = {}, 0.0
-    if cfg.context.reward_arch == "unet":  # J's model, on the same z bank; its own generator, so the mlp runs stay as they were
+    if has_window_return(cfg):  # J's own model, on the same z bank; its own generator, so runs without one stay as they were
         returns = return_windows([[by_q[q][i] for q in cfg.context.train_qualities] for i in range(len(tasks))], norms, cfg.diffusion.horizon, family.obs_dim, family.act_dim)
         with job.training(seed_everything(seed + 4), state="window_reward") as rt:
-            wr = train_window_return(window_return_model(cfg, family.obs_dim, family.act_dim), returns, z_bank, cfg.context.steps, cfg.context.lr, 256, rt)
+            wr = train_window_return(fresh_window_return(cfg, family.obs_dim, family.act_dim), returns, z_bank, cfg.context.steps, cfg.context.lr, 256, rt)
             reward_seconds = rt.seconds()  # J's model is trained for this stage: its checkpoint counts the time
         extra = module_tensors(wr, "window_reward")
 
