@@ -59,7 +59,12 @@ def with_settings(cfg: ExpertConfig, settings: list[str]) -> ExpertConfig:
         if not sep or key not in fields:
             raise SystemExit(f"--set {item!r}: expected key=value with key one of {sorted(fields)}")
         current = getattr(cfg, key)
-        changes[key] = tuple(int(v) for v in value.split(",")) if isinstance(current, tuple) else type(current)(value)
+        if isinstance(current, tuple):
+            changes[key] = tuple(int(v) for v in value.split(",") if v)
+        elif isinstance(current, bool):  # bool("False") is True
+            changes[key] = value.lower() in ("1", "true", "yes")
+        else:
+            changes[key] = type(current)(value)
     return dataclasses.replace(cfg, **changes)
 
 
