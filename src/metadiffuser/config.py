@@ -139,7 +139,7 @@ class PlannerConfig:
     temperature: float = 1.0  # scale of each step's sampling noise (DDPM, DDIM eta > 0); not of the starting noise, so no effect with DDIM eta = 0 or DPM-Solver++
     clip_denoised: float | None = 5.0
     # DPM-Solver++(2M) only: the last step at first order below 15 steps, as the reference implementation
-    # does; off, since on trained models it moved plans further from the ODE's (bench/solver_error.py)
+    # does; off, since on trained models it moved plans further from the ODE's (bench/planner/solver_error.py)
     lower_order_final: bool = False
 
 

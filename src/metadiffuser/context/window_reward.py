@@ -3,7 +3,7 @@ window, with the context embedding added in every residual block, and a final li
 a scalar, the window's return J(x, z).
 
 The library's default R is a per-transition MLP (J = sum_t R(s_t, a_t, z)); `--context.reward-arch
-unet` uses this model instead (bench/reward_arch.py measures the two on held-out tasks).
+unet` uses this model instead (bench/planner/reward_arch.py measures the two on held-out tasks).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ Nothing is pickled: the training state is tensors in safetensors plus JSON, so a
 run continues from its last checkpoint (the env restarts a fresh episode there).
 
 Backends: `sbx` (JAX, `pip install sbx-rl`) ran the same SAC 1.3x as fast on one CPU core as
-`sb3` here (bench/sac_speed.py: 187 vs 142 env steps/s on Hopper-Param); both share SB3's replay buffer and learn loop, and both
+`sb3` here (bench/experts/sac_speed.py: 187 vs 142 env steps/s on Hopper-Param); both share SB3's replay buffer and learn loop, and both
 export the same plain torch actor, so shipped experts load without either library.
 """
 

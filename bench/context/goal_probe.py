@@ -6,8 +6,8 @@ solver given as ddpm | ddim[:steps[:eta]], and prints the returns and Meta-World
 separates "the context is wrong" (own z fails, a training z works) from "the model cannot do the
 task" (fails on a training task with its own z) and a solver's share (DDPM works, DDIM does not).
 With --obs-from train:J --obs-dims 4:7 22:25 the z-giving data have those observation dimensions
-overwritten by task J's (bench/context_counterfactual.py: does z key on them?).
-Usage: python bench/goal_probe.py RUN_DIR --seed 1 --task train:0 --solver ddim:10:0 [--episodes 2] [--z train:3]
+overwritten by task J's (bench/context/counterfactual.py: does z key on them?).
+Usage: python bench/context/goal_probe.py RUN_DIR --seed 1 --task train:0 --solver ddim:10:0 [--episodes 2] [--z train:3]
        [--obs-from train:19 --obs-dims 4:7 22:25]
 """
 
@@ -20,10 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from context_counterfactual import overwrite
-from context_neighbours import param_slice
 
 from metadiffuser.data.storage import load_task_dataset
+from metadiffuser.diagnostics import overwrite, param_slice
 from metadiffuser.evaluation.rollout import run_episodes
 from metadiffuser.methods.registry import load_agent
 from metadiffuser.planning.planner import ReplanningPolicy

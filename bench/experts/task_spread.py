@@ -10,8 +10,8 @@ scaled-test column is then left out). `--set key=value` changes a field of the f
 (e.g. CORRO's recipe: `--set ent_coef=0.2 --set train_freq=2 --set train_shaping=`). One JSON line per
 evaluation goes to stdout and `--out`.
 
-    python bench/expert_task_spread.py --env hopper-param --scale 0 --steps 80000 --out hop-nominal.jsonl
-    python bench/expert_task_spread.py --env hopper-param --test-task 0 --steps 80000
+    python bench/experts/task_spread.py --env hopper-param --scale 0 --steps 80000 --out hop-nominal.jsonl
+    python bench/experts/task_spread.py --env hopper-param --test-task 0 --steps 80000
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ run), the U-Net half trained here on the same train-task windows with z from the
 encoder, for the same number of steps as the context pretraining. Test windows come from all
 data qualities of the test tasks, z from their expert warm-start data.
 
-Usage: python bench/reward_arch.py RUN_DIR [--seed 0] [--steps N]
+Usage: python bench/planner/reward_arch.py RUN_DIR [--seed 0] [--steps N]
 """
 
 from __future__ import annotations

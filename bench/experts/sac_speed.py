@@ -1,6 +1,6 @@
 """SAC expert training speed per backend (SBX vs stable-baselines3) on the MuJoCo families.
 
-Usage: python bench/sac_speed.py [--envs hopper-param walker-param ant-dir] [--steps 6000] [--threads 1]
+Usage: python bench/experts/sac_speed.py [--envs hopper-param walker-param ant-dir] [--steps 6000] [--threads 1]
 
 Each (env, backend) trains `--steps` steps from scratch (the first 1000 random, then one gradient
 step per env step, batch 256, 128x128 as the shipped experts) in a fresh process, so JAX's

@@ -1,6 +1,6 @@
 """Planner cost: milliseconds per environment step with all test tasks' episodes in one batch.
 
-Usage: python bench/planner_speed.py RUN_DIR [--seed 0] [--steps 20] [--episodes-per-task 1]
+Usage: python bench/planner/speed.py RUN_DIR [--seed 0] [--steps 20] [--episodes-per-task 1]
 Times DDPM over all K steps and DDIM with 10 steps (each with the run's CFG, guide and
 candidate settings), on the same trained model and the same machine, and prints a table.
 """

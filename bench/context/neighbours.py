@@ -4,8 +4,8 @@ For every test task of a finished run: the training task whose z (from its exper
 `evaluate` infers a test task's z from its warm-start data) is nearest to the test task's z, how far
 that training task's parameters are from the test task's, and the same for the training task that is
 nearest in parameters. A test task whose nearest z belongs to a distant task is one the planner is
-steered to the wrong place on (bench/goal_probe.py --z then tests that z directly).
-Usage: python bench/context_neighbours.py RUN_DIR --seeds 0 1 2 [--dims=-3:]   (Meta-World: -3: = the target position)
+steered to the wrong place on (bench/context/goal_probe.py --z then tests that z directly).
+Usage: python bench/context/neighbours.py RUN_DIR --seeds 0 1 2 [--dims=-3:]   (Meta-World: -3: = the target position)
 """
 
 from __future__ import annotations
@@ -17,24 +17,8 @@ import numpy as np
 import torch
 
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.evaluation.rollout import infer_contexts
+from metadiffuser.diagnostics import contexts, param_slice
 from metadiffuser.methods.registry import open_run
-
-
-def param_slice(text: str) -> slice:
-    """'-3:' -> slice(-3, None); '' -> every parameter."""
-    if not text:
-        return slice(None)
-    a, _, b = text.partition(":")
-    return slice(int(a) if a else None, int(b) if b else None)
-
-
-def contexts(model, norms, cfg, family, data) -> np.ndarray:
-    """[n, z_dim]: each dataset's z, as `evaluate` infers a test task's (the context model alone,
-    so a run with a pretrained context and no generator yet can be read), with goal_probe.py's
-    generator seed."""
-    g = torch.Generator().manual_seed(1000)
-    return infer_contexts(model, data, norms, cfg.eval.context_windows, family.obs_dim, family.act_dim, g).numpy()
 
 
 def main() -> None:

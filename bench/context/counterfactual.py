@@ -6,34 +6,20 @@ and with the observation dimensions `--obs-dims` overwritten by the donor's valu
 observation: for reach's dims 4:7 and 22:25 the resting puck, which the reach reward ignores).
 If z then moves onto the donor's z, the encoder identifies a task by those dimensions, a shortcut
 that names each training task but misleads on a test task whose value there is unrelated to its goal.
-Usage: python bench/context_counterfactual.py RUN_DIR --seeds 0 1 2 --params=-3: --obs-dims 4:7 22:25
+Usage: python bench/context/counterfactual.py RUN_DIR --seeds 0 1 2 --params=-3: --obs-dims 4:7 22:25
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 import torch
-from context_neighbours import contexts, param_slice
 
-from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.storage import load_datasets
+from metadiffuser.diagnostics import contexts, overwrite, param_slice
 from metadiffuser.methods.registry import open_run
-
-
-def overwrite(ds: TaskDataset, dims: list[slice], donor: TaskDataset) -> TaskDataset:
-    """`ds` with observation dims `dims` set to the donor's first observation there, in every step."""
-    ref = donor.episodes[0].observations[0]
-    episodes = []
-    for ep in ds.episodes:
-        obs = ep.observations.copy()
-        for d in dims:
-            obs[:, d] = ref[d]
-        episodes.append(dataclasses.replace(ep, observations=obs))
-    return dataclasses.replace(ds, episodes=episodes)
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 """Expert learners side by side: evaluation return against env steps, and env steps per second.
 
 Usage:
-    python bench/expert_learners.py --run sac=runs/experts/hopper-param --run crossq=DIR [...] \\
+    python bench/experts/learners.py --run sac=runs/experts/hopper-param --run crossq=DIR [...] \\
         --out docs/results/expert-learners-hopper-param [--target 429.6]
 
 Each run is a `metadiffuser expert train` directory; its `progress.jsonl` holds the evaluations made

@@ -19,7 +19,7 @@ The variants are CORRO's choices and ours:
                         negatives' (each task's own expert earns the high rewards).
   --qualities           which data the encoder learns from (CORRO: every quality in the replay buffers).
 
-Usage: python bench/corro_probe.py RUN_DIR [--steps 3000] [--relabel cvae] [--anchor real]
+Usage: python bench/context/corro_probe.py RUN_DIR [--steps 3000] [--relabel cvae] [--anchor real]
        [--qualities expert medium random] [--temperature 0.1] [--negatives 16] [--csv FILE]
 (RUN_DIR: any run with collected data, e.g. after `metadiffuser collect --out runs/corro/point-robot`).
 """
@@ -34,12 +34,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from corro_gt import task_transitions  # the per-task (s, a, r, s') rows, as the exact-negative bench reads them
 
 from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, info_nce
 from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
 from metadiffuser.data.prepare import fit_normalizers, normalize_transitions
 from metadiffuser.data.storage import load_datasets
+from metadiffuser.diagnostics import task_transitions
 from metadiffuser.envs.point_robot import MAX_STEP, point_robot_reward
 from metadiffuser.runs import RunDir, family_of, load_config
 

@@ -7,7 +7,7 @@ normalised units, over the whole plan and over the executed action a_0. The refe
 DPM-Solver++(2M) with all K steps (DDIM with all K steps is printed against it, to show how well the
 reference itself has converged).
 
-Usage: python bench/solver_error.py RUN_DIR [--seed 0] [--states 16] [--steps 5 10 14 20]
+Usage: python bench/planner/solver_error.py RUN_DIR [--seed 0] [--states 16] [--steps 5 10 14 20]
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import dataclasses
 from pathlib import Path
 
 import torch
-from probe_states import warm_start_states
 
+from metadiffuser.diagnostics import warm_start_states
 from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample
 from metadiffuser.methods.registry import load_agent
 from metadiffuser.runs import RunDir, family_of, load_config

@@ -1,7 +1,7 @@
 """Returns of the shipped experts (the Oracle row), medium and random policies on each MuJoCo
 family's test tasks, 200-step episodes, beside the oracle returns the paper reports.
 
-Usage: python bench/expert_returns.py [--envs cheetah-vel cheetah-dir ...] [--episodes 3] [--out FILE.md]
+Usage: python bench/experts/returns.py [--envs cheetah-vel cheetah-dir ...] [--episodes 3] [--out FILE.md]
        [--experts-dir DIR]   experts exported elsewhere (`metadiffuser expert export --dest DIR`), not the shipped ones
        [--per-task]          also the expert's mean return on each test task (e.g. Cheetah-Dir's two directions)
 

@@ -5,7 +5,7 @@ own warm-start data of each quality (several random window draws each, as `evalu
 them), and optionally training tasks' expert data (a context known to be in distribution). The
 env seeds match `evaluate`'s for that task and the planner's noise is re-seeded identically for
 every context, so the returns differ only through z. Prints the returns per context and each z's
-distance to the first one. Usage: python bench/context_swap.py RUN_DIR --task 8 [--seed 0]
+distance to the first one. Usage: python bench/context/swap.py RUN_DIR --task 8 [--seed 0]
 [--episodes 3] [--draws 2] [--qualities expert medium random] [--train-tasks 7 9]
 """
 

@@ -6,10 +6,10 @@ chance by step 50: the encoder maps every transition to one point. This trains t
 encoder (the run's CORRO settings: width, z size, lr, temperature, negatives, batch) on the same
 normalised training transitions, by InfoNCE alone, with negatives from the simulator instead:
 a pool of anchors per training task, each (s, a) stepped from its exact state under every
-training task (bench/task_signal.py's `true_next`). It prints the loss against chance and the
+training task (`metadiffuser.diagnostics.true_next`). It prints the loss against chance and the
 spread of the training tasks' mean embeddings (0 = collapsed), so the two relabellings can be
 compared step for step. Needs a family whose observation is its full simulator state.
-Usage: python bench/corro_gt.py RUN_DIR [--steps 300] [--pool 200] [--seed 0]
+Usage: python bench/context/corro_gt.py RUN_DIR [--steps 300] [--pool 200] [--seed 0]
   (RUN_DIR: an experiment's corro arm, e.g. runs/experiments/hopper-param-cpu/corro)
 """
 
@@ -22,19 +22,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from task_signal import true_next
 
 from metadiffuser.context.corro import CorroEncoder, info_nce
 from metadiffuser.data.prepare import normalize_transitions
-from metadiffuser.data.storage import load_datasets
-from metadiffuser.data.windows import transitions
+from metadiffuser.diagnostics import task_transitions, true_next
 from metadiffuser.methods.registry import open_run
-
-
-def task_transitions(run, family, tasks, qualities) -> list[np.ndarray]:
-    """Per training task, its raw (s, a, r, s') rows over the context model's training qualities."""
-    per_quality = [load_datasets(run.data, family, tasks, q) for q in qualities]
-    return [np.concatenate([transitions(ep) for dss in per_quality for ep in dss[i].episodes]) for i in range(len(tasks))]
 
 
 def relabel_pool(family, tasks, trs: list[np.ndarray], pool: int, rng) -> tuple[np.ndarray, np.ndarray]:

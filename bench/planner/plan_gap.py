@@ -15,7 +15,7 @@ fall would otherwise raise the gap through the states alone). Per lambda it repo
 - the change of the normalised gap against the first lambda, paired per state (+- over tasks);
 - the mean |delta a_0| against the first lambda (normalised action units).
 Means over the probed states; +- is the standard error over the test tasks (their per-task means).
-Usage: python bench/plan_gap.py RUN_DIR [--seed 0] [--lams 0 2] [--every 10] [--max-steps N] [--guide-scale S]
+Usage: python bench/planner/plan_gap.py RUN_DIR [--seed 0] [--lams 0 2] [--every 10] [--max-steps N] [--guide-scale S]
 """
 
 from __future__ import annotations

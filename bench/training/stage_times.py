@@ -2,7 +2,7 @@
 
 Each stage checkpoint's JSON records `train_seconds`: the stage's wall time, summed over every process
 it ran in since commit 66a08b7 (a stage resumed by earlier code counts only its last part). Usage:
-python bench/train_times.py RUN_DIR [RUN_DIR ...]
+python bench/training/stage_times.py RUN_DIR [RUN_DIR ...]
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ under every training task), so no learned model's error enters:
 - check: how closely the anchor's own task, stepped from its state, reproduces the recorded (r, s').
 Their ratio is the task signal a per-transition encoder has against what it must ignore.
 Needs a family whose observation is its full simulator state (qpos, qvel), e.g. hopper-param, walker-param.
-Usage: python bench/task_signal.py RUN_DIR [--anchors 100] [--seed 0]
+Usage: python bench/context/task_signal.py RUN_DIR [--anchors 100] [--seed 0]
 """
 
 from __future__ import annotations
@@ -24,23 +24,8 @@ import numpy as np
 from metadiffuser.data.prepare import normalize_transitions
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.data.windows import transitions
+from metadiffuser.diagnostics import true_next
 from metadiffuser.methods.registry import open_run
-
-
-def true_next(family, task, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """[N, 1 + obs_dim]: (r, s') of each (s, a) under `task`, stepped from the exact state s."""
-    env = family.make_env(task)
-    env.reset(seed=0)
-    nq = env.unwrapped.model.nq
-    if states.shape[1] != nq + env.unwrapped.model.nv:
-        raise ValueError(f"{family.name}'s observation ({states.shape[1]}-D) is not its full simulator state (nq + nv = {nq + env.unwrapped.model.nv})")
-    out = []
-    for s, a in zip(states, actions):
-        family.restore_state(env, (s[:nq], s[nq:]))
-        s2, r, *_ = env.step(a)
-        out.append(np.concatenate([[r], s2]))
-    env.close()
-    return np.asarray(out, np.float32)
 
 
 def main() -> None:

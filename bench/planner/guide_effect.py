@@ -5,7 +5,7 @@ time) with the run's planner settings, once per setting with the same noise, and
 |a_0(setting) - a_0(reference)| in normalised action units (a single best candidate: n_candidates 1,
 so that candidate selection does not hide the guide's effect) and the predicted return J of the plans.
 
-Usage: python bench/guide_effect.py RUN_DIR [--seed 0] [--states 64] [--scales 10 100]
+Usage: python bench/planner/guide_effect.py RUN_DIR [--seed 0] [--states 64] [--scales 10 100]
 (`--scales`: extra rows at those guide scales, with lambda 0 and with lambda 2).
 """
 
@@ -16,8 +16,8 @@ import dataclasses
 from pathlib import Path
 
 import torch
-from probe_states import warm_start_states
 
+from metadiffuser.diagnostics import warm_start_states
 from metadiffuser.methods.registry import load_agent
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device

@@ -6,44 +6,19 @@ step with the mean return, its fraction of the Oracle and the evaluation's wall 
 flags (a faster solver, say) go to every evaluation and name the tag:
 
     metadiffuser run --env cheetah-vel --seeds 2 --out RUN --snapshot-every 5000
-    python bench/return_vs_steps.py RUN --seed 2 --warm-starts expert
-    python bench/return_vs_steps.py RUN --seed 2 --warm-starts expert --label ddim10 -- --planner.solver ddim --planner.sample-steps 10
+    python bench/training/return_vs_steps.py RUN --seed 2 --warm-starts expert
+    python bench/training/return_vs_steps.py RUN --seed 2 --warm-starts expert --label ddim10 -- --planner.solver ddim --planner.sample-steps 10
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
 import sys
-import time
 from pathlib import Path
 
-from metadiffuser.cli import main as cli
+from metadiffuser.diagnostics import evaluate_snapshot
 from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.runs import RunDir
-
-
-def evaluate_snapshot(run: Path, seed: int, step: int, warm: list[str], label: str, extra: list[str]) -> tuple[list[dict], float | None]:
-    """The records of one snapshot's evaluation of `seed`, and its wall time when it ran now (None: read back).
-    A results file is read back only for the records of this seed: `step<N>[-<label>]` holds the seed first
-    evaluated under it, other seeds go to `step<N>[-<label>]-seed<S>` (one tag per seed, so none overwrites another)."""
-    base = f"step{step}" + (f"-{label}" if label else "")
-    for tag in (base, f"{base}-seed{seed}"):
-        path = run / f"results-{tag}.json"
-        if path.exists():
-            mine = [r for r in json.loads(path.read_text()) if r.get("seed") == seed]
-            if mine:
-                return mine, None
-    tag = base if not (run / f"results-{base}.json").exists() else f"{base}-seed{seed}"
-    results = run / f"results-{tag}.json"
-    t0 = time.time()
-    args = ["evaluate", "--out", str(run), "--seeds", str(seed), "--tag", tag, "--eval.snapshot", str(step), "--eval.warm-starts", *warm, "--quiet", *extra]
-    with contextlib.redirect_stdout(sys.stderr):  # the evaluation's own report; stdout keeps this table
-        rc = cli(args)
-    if rc != 0:
-        raise SystemExit(f"evaluation of step {step} failed: metadiffuser {' '.join(args)}")
-    return json.loads(results.read_text()), time.time() - t0
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
 Fits a ridge regression from z to the ground-truth task parameters on the training tasks
 (z from their expert data) and reports the error of that probe on the test tasks for each
-warm-start quality. Usage: python bench/context_probe.py RUN_DIR [--seed 0] [--context corro_context] [--per-task]
+warm-start quality. Usage: python bench/context/probe.py RUN_DIR [--seed 0] [--context corro_context] [--per-task]
 (`--context` picks a TD agent's own encoder: focal_context, corro_context; `--per-task` also prints, per test
 task and quality, the probe's error and how far its z lies from the nearest training task's z, against the
 training tasks' own nearest-neighbour distances: is one task's context out of the training distribution?).

@@ -9,7 +9,7 @@ without a seed's snapshots is shown with the seeds it has; the curve is the mean
 train_core_seconds, return, ...), OUT.md (the table, each recipe's settings that differ from the first
 recipe's, the code revision) and OUT.png (mean return over seeds against core-seconds, one curve per recipe):
 
-    python bench/training_cost.py --recipe preset=runs/tc/cheetah-vel/preset --recipe cos10k=runs/tc/cheetah-vel/cos10k \\
+    python bench/training/cost.py --recipe preset=runs/tc/cheetah-vel/preset --recipe cos10k=runs/tc/cheetah-vel/cos10k \\
         --seeds 0 --label ddim10 --out docs/results/training-cost-cheetah-vel -- --threads 1 --planner.solver ddim --planner.sample-steps 10
 
 Core-seconds are wall seconds of a one-thread stage; on a machine shared with other jobs they include
@@ -26,10 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from return_vs_steps import evaluate_snapshot  # noqa: E402
-
 from metadiffuser.checkpoint import atomic_write_text, read_meta  # noqa: E402
+from metadiffuser.diagnostics import evaluate_snapshot
 from metadiffuser.evaluation.report import fraction_of_oracle  # noqa: E402
 from metadiffuser.provenance import code_revision  # noqa: E402
 from metadiffuser.runs import RunDir, load_config  # noqa: E402
@@ -123,7 +121,7 @@ def main() -> None:
     env = cfgs[recipes[0][0]].env
     lines = [f"# Return against diffusion training core-seconds: {env}", "",
              f"Seeds {', '.join(map(str, args.seeds))}; warm start {', '.join(args.warm_starts)}; evaluation flags: `{' '.join(extra) or '(the run config)'}`.",
-             f"Plot: `{args.out.with_suffix('.png').name}`. Command: `python bench/training_cost.py {' '.join(argv)}`", "",
+             f"Plot: `{args.out.with_suffix('.png').name}`. Command: `python bench/training/cost.py {' '.join(argv)}`", "",
              "| recipe | settings (against the first recipe) | config hash (diffusion) |", "|---|---|---|"]
     lines += [f"| {name} | `{settings_diff(base, cfgs[name].section('diffusion'))}` | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name, _ in recipes]
     raw_note = "snapshots, planning with the raw weights (`--eval.weights raw`) in place of the EMA's"
