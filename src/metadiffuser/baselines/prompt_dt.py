@@ -212,23 +212,3 @@ class PromptDTPolicy:
         nxt = (t + 1).clamp(max=self.model.max_ep_len - 1)
         self.rtg[idx_t, nxt] = self.rtg[idx_t, t] - torch.as_tensor(rewards, dtype=torch.float32) / self.return_scale
         self.t[idx_t] = t + 1
-
-
-def warm_start_prompts(warm: list[TaskDataset], episodes_per_task: int, obs_norm: Normalizer, return_scale: float, prompt_len: int, generator: torch.Generator):
-    """One prompt per test episode (env j = task j // E), cut from its task's warm-start data."""
-    seg = Segments.from_datasets(warm, obs_norm, return_scale)
-    tasks = torch.arange(len(warm)).repeat_interleave(episodes_per_task)
-    return seg.sample(tasks, prompt_len, generator, full=True)
-
-
-class PromptDTAgent:
-    """A trained Prompt-DT as an evaluation Agent: each test task's prompt is a segment of its
-    warm-start data; `meta` holds the return scale and the fixed target return of training."""
-
-    def __init__(self, model: PromptDT, obs_norm: Normalizer, meta: dict):
-        self.model, self.obs_norm, self.meta = model, obs_norm, meta
-
-    def policy(self, warm: list[TaskDataset], episodes_per_task: int, generator: torch.Generator) -> PromptDTPolicy:
-        scale = self.meta["return_scale"]
-        prompts = warm_start_prompts(warm, episodes_per_task, self.obs_norm, scale, self.model.prompt_len, generator)
-        return PromptDTPolicy(self.model, self.obs_norm, prompts, self.meta["target_return"], scale)

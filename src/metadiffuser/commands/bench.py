@@ -27,8 +27,8 @@ from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.evaluation.rollout import oracle_policy, run_episodes
 from metadiffuser.loading import train_data
 from metadiffuser.methods.components import context_of
+from metadiffuser.methods.planner_agent import PlannerAgent
 from metadiffuser.methods.registry import load_agent
-from metadiffuser.planning.agent import PlannerAgent
 from metadiffuser.planning.planner import Planner, solver_options
 from metadiffuser.resume import TrainRuntime
 from metadiffuser.runs import RunDir, family_of, load_config

@@ -11,8 +11,8 @@ import torch
 
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.data.storage import load_datasets
+from metadiffuser.methods.planner_agent import PlannerAgent
 from metadiffuser.methods.registry import load_agent, method_name
-from metadiffuser.planning.agent import PlannerAgent
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import Log, resolve_device, seed_everything
 from metadiffuser.visualization import figures

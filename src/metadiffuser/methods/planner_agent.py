@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import pretrain_context
 from metadiffuser.context.window_reward import return_windows, train_window_return
 from metadiffuser.context.z_bank import fixed_z_bank, learned_z_bank
+from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.prepare import Ragged, fit_normalizers, plan_arrays
 from metadiffuser.envs import Task, TaskFamily
 from metadiffuser.evaluation.rollout import infer_contexts
@@ -26,13 +28,36 @@ from metadiffuser.loading import context_data, train_data
 from metadiffuser.methods.components import context_of, encoder_of, generator_of
 from metadiffuser.methods.generators import fresh_window_return, has_window_return
 from metadiffuser.methods.specs import AgentSpec
-from metadiffuser.planning.agent import ContextSource, PlannerAgent
-from metadiffuser.planning.planner import Planner
+from metadiffuser.planning.planner import Planner, ReplanningPolicy
 from metadiffuser.runs import CONTEXT_SECTIONS, RunDir, family_of, load_stage_checkpoint, locked
 from metadiffuser.runtime import Log, resolve_device, seed_everything
 from metadiffuser.stage import StageJob
 
 DIFFUSION_SECTIONS = ("data", "context", "diffusion")
+
+
+# (warm-start datasets of the test tasks, generator) -> their contexts [n_tasks, z_dim]
+ContextSource = Callable[[list[TaskDataset], torch.Generator], torch.Tensor]
+
+
+class PlannerAgent:
+    """A Planner (MetaDiffuser, its ablations, CVAE-Planner) and where its contexts come from:
+    inferred from warm-start data by the learned encoder, or the tasks' true parameters (Ours+GT)."""
+
+    def __init__(self, planner: Planner, contexts: ContextSource):
+        self.planner, self._contexts = planner, contexts
+
+    def contexts(self, warm: list[TaskDataset], generator: torch.Generator) -> torch.Tensor:
+        return self._contexts(warm, generator)
+
+    def policy(self, warm: list[TaskDataset], episodes_per_task: int, generator: torch.Generator) -> ReplanningPolicy:
+        z = self.contexts(warm, generator)
+        return ReplanningPolicy(self.planner, z.repeat_interleave(episodes_per_task, dim=0), generator)
+
+    def with_planner(self, planner: Planner) -> PlannerAgent:
+        """The same contexts for another planner (e.g. the same models with other solver settings)."""
+        return PlannerAgent(planner, self._contexts)
+
 
 
 @locked("pretrain")

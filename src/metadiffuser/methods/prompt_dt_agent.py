@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from metadiffuser.baselines.prompt_dt import PromptDT, PromptDTAgent, Segments, train_prompt_dt
+from metadiffuser.baselines.prompt_dt import PromptDT, PromptDTPolicy, Segments, train_prompt_dt
 from metadiffuser.checkpoint import load_module, module_tensors
 from metadiffuser.config import Config
+from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import Normalizer
 from metadiffuser.data.prepare import fit_normalizers
 from metadiffuser.data.storage import load_datasets
@@ -18,6 +19,27 @@ from metadiffuser.runtime import Log, seed_everything
 from metadiffuser.stage import StageJob
 
 SECTIONS = ("data", "prompt_dt")
+
+
+def warm_start_prompts(warm: list[TaskDataset], episodes_per_task: int, obs_norm: Normalizer, return_scale: float, prompt_len: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """One prompt per test episode (env j = task j // E), cut from its task's warm-start data."""
+    seg = Segments.from_datasets(warm, obs_norm, return_scale)
+    tasks = torch.arange(len(warm)).repeat_interleave(episodes_per_task)
+    return seg.sample(tasks, prompt_len, generator, full=True)
+
+
+class PromptDTAgent:
+    """A trained Prompt-DT as an evaluation Agent: each test task's prompt is a segment of its
+    warm-start data; `meta` holds the return scale and the fixed target return of training."""
+
+    def __init__(self, model: PromptDT, obs_norm: Normalizer, meta: dict):
+        self.model, self.obs_norm, self.meta = model, obs_norm, meta
+
+    def policy(self, warm: list[TaskDataset], episodes_per_task: int, generator: torch.Generator) -> PromptDTPolicy:
+        scale = self.meta["return_scale"]
+        prompts = warm_start_prompts(warm, episodes_per_task, self.obs_norm, scale, self.model.prompt_len, generator)
+        return PromptDTPolicy(self.model, self.obs_norm, prompts, self.meta["target_return"], scale)
+
 
 
 @locked("prompt_dt")
