@@ -73,7 +73,7 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     # a planner field added later keys old evaluations as before at its old value, and anew at another
     import dataclasses
 
-    from metadiffuser.config import PLANNER_ADDED_FIELDS
+    from metadiffuser.config_compat import EVAL_ADDED_FIELDS
     from metadiffuser.experiments.jobs import have_results
 
     lof = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, lower_order_final=True))
@@ -81,7 +81,7 @@ def test_quick_pipeline_end_to_end(tmp_path, capsys):
     records = json.loads(first)
     assert have_results(out / "results.json", cfg) and not have_results(out / "results.json", lof)
     for r in records:
-        for k in PLANNER_ADDED_FIELDS:
+        for k in EVAL_ADDED_FIELDS["planner"]:
             del r["planner"][k]  # as results.json read before the field existed
     (tmp_path / "old.json").write_text(json.dumps(records))
     assert have_results(tmp_path / "old.json", cfg)

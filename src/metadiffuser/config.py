@@ -13,27 +13,14 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from metadiffuser.config_compat import LATE_FIELDS, without_neutral
+
 PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
 
 # Top-level fields that may change between invocations of one run (they never change results'
 # identity: a run directory's config guard and the experiment runner's eval-only arms ignore them).
 RUNTIME_KEYS = ("seeds", "threads", "workers", "device", "save_every", "snapshot_every")
-
-# Fields added after runs already existed, with the value that means "as before": at that value
-# they are left out of checkpoint hashes and stored settings, so older runs stay valid.
-LATE_FIELDS: dict[str, dict] = {
-    "data": {"experts_dir": ""},
-    "context": {
-        "encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1,
-        "reward_arch": "mlp", "hidden_obs": (), "corro_relabel": "task-model", "corro_anchor": "real", "corro_set_size": 1,
-    },
-    "diffusion": {
-        "generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1,
-        "lr_schedule": "constant", "warmup_steps": 0, "lr_final": 0.1, "loss_weighting": "uniform", "snr_gamma": 5.0,
-    },
-}
-
 
 @dataclass(frozen=True)
 class DataConfig:
@@ -143,17 +130,6 @@ class PlannerConfig:
     lower_order_final: bool = False
 
 
-# Planner fields added after evaluations were cached, with the value that reproduces the code before
-# them: evaluation keys leave them out at that value, so adding a field never invalidates old results.
-PLANNER_ADDED_FIELDS: dict[str, object] = {"lower_order_final": False}
-
-
-def planner_identity(planner: dict) -> dict:
-    """A planner section (as JSON) without the added fields at their PLANNER_ADDED_FIELDS value: what
-    evaluation keys hash and stored results are matched on, so older ones stay valid."""
-    return {k: v for k, v in planner.items() if not (k in PLANNER_ADDED_FIELDS and v == PLANNER_ADDED_FIELDS[k])}
-
-
 @dataclass(frozen=True)
 class EvalConfig:
     warm_starts: tuple[str, ...] = ("expert", "medium", "random")
@@ -165,16 +141,6 @@ class EvalConfig:
     # which of a snapshot's weights plan: the EMA's (what the finished checkpoint keeps), or the raw
     # optimiser iterate beside it (snapshots keep both), to see what the average buys a short run
     weights: Literal["ema", "raw"] = "ema"
-
-
-# Eval fields added after evaluations were cached, with the value that reproduces the code before them.
-EVAL_ADDED_FIELDS: dict[str, object] = {"weights": "ema"}
-
-
-def eval_identity(eval_section: dict) -> dict:
-    """An eval section (as JSON) without the warm starts (each is keyed on its own) and without the
-    added fields at their EVAL_ADDED_FIELDS value, so older cached evaluations stay valid."""
-    return {k: v for k, v in eval_section.items() if k != "warm_starts" and not (k in EVAL_ADDED_FIELDS and v == EVAL_ADDED_FIELDS[k])}
 
 
 @dataclass(frozen=True)
@@ -249,11 +215,7 @@ class Config:
 
     def section(self, name: str) -> dict:
         """One section as a dict, without late-added fields that sit at their neutral value."""
-        d = dataclasses.asdict(getattr(self, name))
-        for key, neutral in LATE_FIELDS.get(name, {}).items():
-            if d.get(key) == neutral:
-                d.pop(key)
-        return d
+        return without_neutral(dataclasses.asdict(getattr(self, name)), LATE_FIELDS.get(name, {}))
 
     def section_hash(self, *names: str) -> str:
         """Hash of the named sections plus the env: a checkpoint records what it was trained with."""

@@ -17,7 +17,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 from metadiffuser.checkpoint import atomic_write_text
-from metadiffuser.config import Config, eval_identity, planner_identity
+from metadiffuser.config import Config
+from metadiffuser.config_compat import eval_identity, planner_identity
 from metadiffuser.runs import RunDir
 
 FORMAT = 1

@@ -32,7 +32,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from metadiffuser import pipeline
-from metadiffuser.config import RUNTIME_KEYS, Config, planner_identity
+from metadiffuser.config import RUNTIME_KEYS, Config
+from metadiffuser.config_compat import planner_identity
 from metadiffuser.evaluation.report import read_results
 from metadiffuser.methods.registry import agent_of
 from metadiffuser.runs import RunDir, load_config, reuse_from, save_config

@@ -21,7 +21,9 @@ from metadiffuser.stage import StageJob
 SECTIONS = ("data", "prompt_dt")
 
 
-def warm_start_prompts(warm: list[TaskDataset], episodes_per_task: int, obs_norm: Normalizer, return_scale: float, prompt_len: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+def warm_start_prompts(
+    warm: list[TaskDataset], episodes_per_task: int, obs_norm: Normalizer, return_scale: float, prompt_len: int, generator: torch.Generator
+) -> dict[str, torch.Tensor]:
     """One prompt per test episode (env j = task j // E), cut from its task's warm-start data."""
     seg = Segments.from_datasets(warm, obs_norm, return_scale)
     tasks = torch.arange(len(warm)).repeat_interleave(episodes_per_task)

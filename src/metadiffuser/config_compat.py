@@ -1,0 +1,42 @@
+"""How configs and results written before a field existed still match: each added field's neutral
+value (the one that reproduces the code before it), left out of hashes and stored identities.
+
+A field added to a training section goes in LATE_FIELDS (checkpoint hashes leave it out at its
+neutral value, so older checkpoints stay valid); a planner or eval field in EVAL_ADDED_FIELDS
+(cached evaluations and published results stay valid).
+"""
+
+from __future__ import annotations
+
+# Fields added after runs already existed, with the value that means "as before": at that value
+# they are left out of checkpoint hashes and stored settings, so older runs stay valid.
+LATE_FIELDS: dict[str, dict] = {
+    "data": {"experts_dir": ""},
+    "context": {
+        "encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1,
+        "reward_arch": "mlp", "hidden_obs": (), "corro_relabel": "task-model", "corro_anchor": "real", "corro_set_size": 1,
+    },
+    "diffusion": {
+        "generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1,
+        "lr_schedule": "constant", "warmup_steps": 0, "lr_final": 0.1, "loss_weighting": "uniform", "snr_gamma": 5.0,
+    },
+}
+
+# Planner and eval fields added after evaluations were cached, with the value that reproduces the code
+# before them: evaluation keys leave them out at that value, so adding a field never invalidates old results.
+EVAL_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"lower_order_final": False}, "eval": {"weights": "ema"}}
+
+
+def without_neutral(d: dict, neutral: dict) -> dict:
+    """`d` without the fields that sit at their neutral value (LATE_FIELDS, EVAL_ADDED_FIELDS)."""
+    return {k: v for k, v in d.items() if not (k in neutral and v == neutral[k])}
+
+
+def planner_identity(planner: dict) -> dict:
+    """A planner section (as JSON) as evaluation keys hash it and stored results are matched on."""
+    return without_neutral(planner, EVAL_ADDED_FIELDS["planner"])
+
+
+def eval_identity(eval_section: dict) -> dict:
+    """An eval section (as JSON) as evaluation keys hash it, without the warm starts (each is keyed on its own)."""
+    return without_neutral({k: v for k, v in eval_section.items() if k != "warm_starts"}, EVAL_ADDED_FIELDS["eval"])
