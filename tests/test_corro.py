@@ -9,7 +9,7 @@ import torch
 
 from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, corro_losses, info_nce, other_tasks
 from metadiffuser.context.models import ContextModel
-from metadiffuser.context.pretrain import pretrain_context
+from metadiffuser.context.pretrain import CONTRASTIVE, pretrain_context
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.resume import TrainRuntime
 
@@ -126,11 +126,11 @@ def test_encoder_interface_and_unit_norm():
 def test_contrastive_training_separates_reward_tasks(reward_shift_tasks, train_on_reward_shift_tasks):
     """Tasks with the same dynamics and reward r = s'_x + c_i: z must tell them apart."""
     trans, wins = reward_shift_tasks
-    cfg, _, z = train_on_reward_shift_tasks("corro", CorroEncoder, "contrastive")
+    cfg, _, z = train_on_reward_shift_tasks("corro", CorroEncoder, CONTRASTIVE)
     rt = TrainRuntime(torch.Generator().manual_seed(1), torch.device("cpu"), progress=False)
     sim = z @ z.T
     same = torch.stack([sim[2 * t, 2 * t + 1] for t in range(4)]).mean()
     other = torch.stack([sim[2 * t, 2 * u] for t in range(4) for u in range(4) if t != u]).mean()
     assert same > 0.9 and other < 0.5
     with pytest.raises(ValueError, match="needs a CorroEncoder"):  # InfoNCE needs per-transition embeddings
-        pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, objective="contrastive")
+        pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, objective=CONTRASTIVE)

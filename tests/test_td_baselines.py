@@ -14,7 +14,7 @@ from metadiffuser.baselines.brac import Brac, TanhGaussianPolicy, Transitions, g
 from metadiffuser.cli import main
 from metadiffuser.config import TDConfig
 from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
-from metadiffuser.context.pretrain import pretrain_context
+from metadiffuser.context.pretrain import METRIC, pretrain_context
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.resume import TrainRuntime
 
@@ -148,14 +148,14 @@ def test_transitions_reject_nan_and_mismatched_rows():
 def test_focal_metric_training_separates_reward_tasks(reward_shift_tasks, train_on_reward_shift_tasks):
     """Tasks with the same dynamics and reward r = s'_x + c_i: FOCAL's z must tell them apart."""
     trans, wins = reward_shift_tasks
-    cfg, _, z = train_on_reward_shift_tasks("focal", FocalEncoder, "metric")
+    cfg, _, z = train_on_reward_shift_tasks("focal", FocalEncoder, METRIC)
     rt = TrainRuntime(torch.Generator().manual_seed(1), torch.device("cpu"), progress=False)
     d = torch.cdist(z, z)
     same = torch.stack([d[2 * t, 2 * t + 1] for t in range(4)]).mean()
     other = torch.stack([d[2 * t, 2 * u] for t in range(4) for u in range(4) if t != u]).min()
     assert other > 3 * same, (same, other)
     with pytest.raises(ValueError, match="needs a FocalEncoder"):  # DML on per-transition embeddings
-        pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, objective="metric")
+        pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, objective=METRIC)
 
 
 @pytest.mark.parametrize("agent", ["focal", "corro"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -20,6 +21,75 @@ def split_transitions(tr: torch.Tensor, obs_dim: int, act_dim: int) -> tuple[tor
     return tr[..., :o], tr[..., o : o + a], tr[..., o + a], tr[..., o + a + 1 :]
 
 
+@dataclass(frozen=True)
+class Batch:
+    """One pretraining batch: windows `w` [B, N, h, D] of each drawn task, its target transitions split
+    into (s, a, r, s'), and the modules that learn on it."""
+
+    cfg: ContextConfig
+    model: ContextModel
+    modules: dict[str, nn.Module]
+    tasks: torch.Tensor
+    n_tasks: int
+    w: torch.Tensor
+    tr: torch.Tensor
+    s: torch.Tensor
+    a: torch.Tensor
+    r: torch.Tensor
+    s2: torch.Tensor
+    generator: torch.Generator
+
+
+def _joint(b: Batch) -> dict[str, torch.Tensor]:
+    return b.model.losses(b.w, b.s, b.a, b.r, b.s2)
+
+
+def _contrastive(b: Batch) -> dict[str, torch.Tensor]:
+    c = b.cfg
+    losses = b.model.losses_from_z(b.model.encode(b.w).detach(), b.s, b.a, b.r, b.s2)
+    nce_settings = (c.corro_negatives, c.corro_temperature, b.generator, c.corro_anchor, c.corro_set_size)
+    encoder, relabel = b.model.encoder, b.modules["relabel"]
+    assert isinstance(encoder, CorroEncoder) and isinstance(relabel, RelabelModel | PooledCVAE)  # pretrain_context checked both
+    extra = corro_losses(encoder, relabel, b.tasks.to(b.w.device), b.tr, b.n_tasks, *nce_settings)
+    return {**losses, **extra, "total": losses["total"] + extra["nce"] + extra["relabel"]}
+
+
+def _metric(b: Batch) -> dict[str, torch.Tensor]:
+    c = b.cfg
+    z = b.model.encode(b.w)
+    losses = b.model.losses_from_z(z.detach(), b.s, b.a, b.r, b.s2)
+    dml = distance_metric_loss(z, b.tasks.to(b.w.device), c.focal_beta, c.focal_power, c.focal_eps)
+    return {**losses, **dml, "total": losses["total"] + dml["dml"]}
+
+
+def _corro_modules(cfg: ContextConfig, obs_dim: int, act_dim: int, n_tasks: int) -> dict[str, nn.Module]:
+    """CORRO's negative generator, learning beside the encoder."""
+    if cfg.hidden_obs:
+        raise ValueError("context.hidden_obs is not supported with CORRO's contrastive encoder (it embeds raw transitions)")
+    if 2 * cfg.corro_set_size > cfg.targets_per_task:
+        need = 2 * cfg.corro_set_size
+        raise ValueError(f"context.corro_set_size {cfg.corro_set_size} needs context.targets_per_task >= {need} (anchor and positive sets), got {cfg.targets_per_task}")
+    relabel = RelabelModel(obs_dim, act_dim, n_tasks, cfg.model_hidden) if cfg.corro_relabel == "task-model" else PooledCVAE(obs_dim, act_dim)
+    return {"relabel": relabel}
+
+
+@dataclass(frozen=True)
+class Objective:
+    """How E learns (an EncoderSpec names one): `losses` of a batch (R's and P's with its own),
+    `encoder` the encoder class it needs (None: any), `modules` what else it trains beside E, R, P."""
+
+    name: str
+    losses: Callable[[Batch], dict[str, torch.Tensor]]
+    encoder: type[nn.Module] | None = None
+    modules: Callable[[ContextConfig, int, int, int], dict[str, nn.Module]] | None = None
+
+
+JOINT = Objective("joint", _joint)  # with R and P (eq. 1)
+# CORRO's InfoNCE over per-transition embeddings, against relabelled negatives; R and P on its detached z
+CONTRASTIVE = Objective("contrastive", _contrastive, CorroEncoder, _corro_modules)
+METRIC = Objective("metric", _metric, FocalEncoder)  # FOCAL's distance metric learning; R and P on its detached z
+
+
 def pretrain_context(
     cfg: ContextConfig,
     windows: Ragged,
@@ -29,33 +99,18 @@ def pretrain_context(
     rt: TrainRuntime,
     fixed_z: torch.Tensor | None = None,
     encoder: Callable[[int, int, int, int], nn.Module] | None = None,
-    objective: str = "joint",
+    objective: Objective = JOINT,
 ) -> ContextModel:
     """Trains E, R, P; with `rt.state_path`, checkpoints every `rt.save_every` steps and resumes
     from there (bit-identical on CPU). With `fixed_z` [n_tasks, z_dim] (Ours+GT) the contexts are
-    given and only R and P learn. `encoder` builds E (see ContextModel). `objective` says how E
-    learns: "joint" with R and P (eq. 1); "contrastive" by CORRO's InfoNCE alone, "metric" by
-    FOCAL's distance metric learning alone, R and P then learning on its (detached) z."""
-    if objective not in ("joint", "contrastive", "metric"):
-        raise ValueError(f"unknown context objective {objective!r}; choose joint, contrastive or metric")
-    contrastive = objective == "contrastive"
-    if contrastive and cfg.hidden_obs:
-        raise ValueError("context.hidden_obs is not supported with CORRO's contrastive encoder (it embeds raw transitions)")
+    given and only R and P learn. `encoder` builds E (see ContextModel); `objective` says how it learns."""
     generator, device = rt.generator, rt.device
     model = ContextModel.from_config(cfg, obs_dim, act_dim, encoder).to(device)
-    modules: dict = {"model": model}
-    corro: CorroEncoder | None = None  # the encoder, when it learns contrastively
-    if contrastive:
-        if not isinstance(model.encoder, CorroEncoder):
-            raise ValueError(f"contrastive pretraining needs a CorroEncoder (per-transition embeddings), got {type(model.encoder).__name__}")
-        corro = model.encoder
-        if 2 * cfg.corro_set_size > cfg.targets_per_task:
-            need = 2 * cfg.corro_set_size
-            raise ValueError(f"context.corro_set_size {cfg.corro_set_size} needs context.targets_per_task >= {need} (anchor and positive sets), got {cfg.targets_per_task}")
-        relabel = RelabelModel(obs_dim, act_dim, trans.n_tasks, cfg.model_hidden) if cfg.corro_relabel == "task-model" else PooledCVAE(obs_dim, act_dim)
-        modules["relabel"] = relabel.to(device)
-    if objective == "metric" and not isinstance(model.encoder, FocalEncoder):
-        raise ValueError(f"metric pretraining needs a FocalEncoder (per-transition embeddings), got {type(model.encoder).__name__}")
+    if objective.encoder is not None and not isinstance(model.encoder, objective.encoder):
+        need = objective.encoder.__name__
+        raise ValueError(f"{objective.name} pretraining needs a {need} (per-transition embeddings), got {type(model.encoder).__name__}")
+    extra = objective.modules(cfg, obs_dim, act_dim, trans.n_tasks) if objective.modules else {}
+    modules: dict[str, nn.Module] = {"model": model, **{k: m.to(device) for k, m in extra.items()}}
     opt = torch.optim.Adam([p for m in modules.values() for p in m.parameters()], lr=cfg.lr)
     n_q = windows.n_tasks // trans.n_tasks  # window groups per task, one per data quality
     state = rt.state(modules, {"opt": opt})
@@ -69,18 +124,8 @@ def pretrain_context(
         s, a, r, s2 = split_transitions(tr, obs_dim, act_dim)
         if fixed_z is not None:
             losses = model.losses_from_z(fixed_z[tasks].to(device), s, a, r, s2)
-        elif corro is not None:
-            losses = model.losses_from_z(model.encode(w).detach(), s, a, r, s2)
-            nce_settings = (cfg.corro_negatives, cfg.corro_temperature, generator, cfg.corro_anchor, cfg.corro_set_size)
-            extra = corro_losses(corro, modules["relabel"], tasks.to(device), tr, trans.n_tasks, *nce_settings)
-            losses = {**losses, **extra, "total": losses["total"] + extra["nce"] + extra["relabel"]}
-        elif objective == "metric":
-            z = model.encode(w)
-            losses = model.losses_from_z(z.detach(), s, a, r, s2)
-            dml = distance_metric_loss(z, tasks.to(device), cfg.focal_beta, cfg.focal_power, cfg.focal_eps)
-            losses = {**losses, **dml, "total": losses["total"] + dml["dml"]}
         else:
-            losses = model.losses(w, s, a, r, s2)
+            losses = objective.losses(Batch(cfg, model, modules, tasks, trans.n_tasks, w, tr, s, a, r, s2, generator))
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()

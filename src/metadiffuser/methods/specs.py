@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from metadiffuser.config import Config
+from metadiffuser.context.pretrain import JOINT, Objective
 from metadiffuser.evaluation.agent import Agent
 from metadiffuser.runs import RunDir
 from metadiffuser.runtime import Log
@@ -39,9 +40,7 @@ class Loader(Protocol):
 class EncoderSpec:
     name: str
     build: Callable[[int, int, int, int], nn.Module]  # (row_dim, h, z_dim, hidden) -> E: windows -> z
-    # how E learns: "joint" with R and P (eq. 1); "contrastive" (CORRO's InfoNCE) or "metric" (FOCAL's
-    # distance metric learning) alone, R and P then learning on its detached z
-    objective: str = "joint"
+    objective: Objective = JOINT  # how E learns (context/pretrain.py: JOINT, CONTRASTIVE, METRIC)
     ground_truth: bool = False  # z is the task's true parameters; E is not used
 
 
