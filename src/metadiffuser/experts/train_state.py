@@ -14,6 +14,7 @@ import torch
 
 from metadiffuser.checkpoint import load_checkpoint, save_checkpoint
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor
+from metadiffuser.experts import sbx_backend
 from metadiffuser.experts.config import config_identity
 from metadiffuser.resume import load_optimizer, optimizer_tensors
 
@@ -70,8 +71,6 @@ class Backend:
 
 def backend(name: str) -> Backend:
     if name == "sbx":
-        from metadiffuser.experts import sbx_backend
-
         # JAX keeps its optimiser state inside the pytrees: no param groups
         return Backend(sbx_backend.make, sbx_backend.actor_from_sbx, lambda m: (sbx_backend.state_tensors(m), {}), sbx_backend.load_state_tensors)
     return Backend(_make_sb3, _sb3_actor, _sb3_tensors, _load_sb3_tensors)
