@@ -20,7 +20,8 @@ import json, sys, time
 from metadiffuser.experts.sac import default_expert_config, train_expert
 import dataclasses
 env, backend, steps, threads, out = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
-cfg = dataclasses.replace(default_expert_config(env), backend=backend, steps=steps, learning_starts=1000, eval_every=10**9, threads=threads, device="cpu")
+sac = dict(algo="sac", hidden=(128, 128), critic_hidden=(), lr=3e-4)  # the SAC of the shipped experts, whatever the family's default learner
+cfg = dataclasses.replace(default_expert_config(env), backend=backend, **sac, steps=steps, learning_starts=1000, eval_every=10**9, threads=threads, device="cpu")
 warm = dataclasses.replace(cfg, steps=1000)
 train_expert(warm, out, log=lambda *a: None, progress=False)
 t0 = time.time()
