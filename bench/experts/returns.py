@@ -4,6 +4,7 @@ family's test tasks, 200-step episodes, beside the oracle returns the paper repo
 Usage: python bench/experts/returns.py [--envs cheetah-vel cheetah-dir ...] [--episodes 3] [--out FILE.md]
        [--experts-dir DIR]   experts exported elsewhere (`metadiffuser expert export --dest DIR`), not the shipped ones
        [--per-task]          also the expert's mean return on each test task (e.g. Cheetah-Dir's two directions)
+       [--tasks train]       on the training tasks instead (whose expert data the learners train on)
 
 The paper's oracles were per-task SAC experts on mujoco-py envs; ours is one
 ground-truth-conditioned SAC policy per family on Gymnasium v5 (docs/results/experts.md), so compare
@@ -26,11 +27,11 @@ from metadiffuser.evaluation.rollout import run_episodes
 PAPER_ORACLE = {"cheetah-vel": -32.4, "cheetah-dir": 943.4, "ant-dir": 314.4, "walker-param": 447.2, "hopper-param": 429.6}
 
 
-def family_returns(env: str, episodes: int, seed: int = 0, experts_dir: Path | None = None) -> dict:
+def family_returns(env: str, episodes: int, seed: int = 0, experts_dir: Path | None = None, split: str = "test") -> dict:
     family = get_family(env)
     if experts_dir is not None:
         family.use_experts_from(experts_dir)
-    test = family.test_tasks()
+    test = family.test_tasks() if split == "test" else family.train_tasks()
     E = episodes
     params = np.stack([test[j // E].params for j in range(len(test) * E)])
     rnd = RandomPolicy(family.act_dim)
@@ -58,13 +59,14 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--experts-dir", type=Path, default=None)
     ap.add_argument("--per-task", action="store_true")
+    ap.add_argument("--tasks", choices=("test", "train"), default="test", help="which tasks' returns (default: the test tasks, the Oracle row)")
     args = ap.parse_args()
     lines = [
         "| env | expert (Oracle) | medium | random | paper oracle | expert / paper | expert step | medium step |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for env in args.envs:
-        r = family_returns(env, args.episodes, experts_dir=args.experts_dir)
+        r = family_returns(env, args.episodes, experts_dir=args.experts_dir, split=args.tasks)
         p = PAPER_ORACLE.get(env)
         frac = (p / r["expert"] if p < 0 else r["expert"] / p) if p is not None else float("nan")
         lines.append(
@@ -75,7 +77,7 @@ def main() -> None:
         if args.per_task:
             for params, ret in zip(r["tasks"], r["expert_per_task"]):
                 print(f"    task {np.round(params, 3).tolist()}: expert {ret:.1f}", flush=True)
-    text = "\n".join(lines) + f"\n\n{args.episodes} episodes per test task, 200 steps, deterministic actors.\n"
+    text = "\n".join(lines) + f"\n\n{args.episodes} episodes per {args.tasks} task, 200 steps, deterministic actors.\n"
     print(text)
     if args.out:
         args.out.write_text(text)

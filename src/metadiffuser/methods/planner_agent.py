@@ -59,7 +59,6 @@ class PlannerAgent:
         return PlannerAgent(planner, self._contexts)
 
 
-
 @locked("pretrain")
 def pretrain(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
     pretrain_to(cfg, run, seed, "context", force, log, progress)

@@ -43,7 +43,6 @@ class PromptDTAgent:
         return PromptDTPolicy(self.model, self.obs_norm, prompts, self.meta["target_return"], scale)
 
 
-
 @locked("prompt_dt")
 def train(cfg: Config, run: RunDir, seed: int, force: bool = False, log: Log = print, progress: bool = True) -> None:
     job = StageJob(cfg, run, seed, "prompt-dt", "prompt_dt", SECTIONS, force, log, progress)
