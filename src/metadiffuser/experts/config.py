@@ -131,14 +131,11 @@ DEFAULTS: dict[str, dict] = {
     "cheetah-vel": {"steps": 400_000},
     "cheetah-dir": {"steps": 400_000, "backend": "sbx"},
     "ant-dir": {"steps": 1_000_000, "backend": "sbx"},
-    # Hopper-Param: CrossQ (256-wide actor and critics, lr 1e-3, tuned alpha, one update per step) on the
-    # family's 40 tasks: 190 at 70k, best 208 at 120k, where CORRO's SAC recipe (alpha 0.2, one update per
-    # 2 env steps), which trained the shipped expert, had 100 at 70k and its best, 164.5, at 580k
-    # (docs/results/experts.md#learners)
-    "hopper-param": {
-        "steps": 300_000, "backend": "sbx", "algo": "crossq", "hidden": (256, 256), "critic_hidden": (256, 256), "lr": 1e-3,
-        "task_pool": "family", "learning_starts": 5_000,
-    },
+    # Hopper-Param: CORRO's own recipe (alpha 0.2, one update per 2 env steps, 10k random steps first),
+    # on the family's 40 tasks: best 164.5 at 580k, against 99.7 for the old recipe (the shipped expert).
+    # CrossQ learns faster and goes higher (docs/results/experts.md#learners); it becomes the default
+    # when an expert it trained is shipped (the default retrains what was shipped).
+    "hopper-param": {"steps": 600_000, "backend": "sbx", "task_pool": "family", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
     # Walker-Param: CORRO's recipe and budget (1.2M steps): 286.9 +- 9.9 at 540k, against 272.8 +- 50.9 before
     "walker-param": {"steps": 1_200_000, "backend": "sbx", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
     "ant-dir-pearl": {"steps": 1_000_000},
