@@ -67,7 +67,7 @@ def test_method_names_are_compared_only_in_the_registry():
         for i, line in enumerate(p.read_text().splitlines(), 1)
         if pattern.search(line)
     ]
-    assert len(hits) <= 2, hits
+    assert not hits, hits
 
 
 def test_the_layers_import_only_downwards():
