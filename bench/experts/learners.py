@@ -23,7 +23,7 @@ from metadiffuser.experts.config import read_expert_config
 from metadiffuser.experts.export import read_progress
 from metadiffuser.experts.sac import default_expert_config
 
-MARKS = (50_000, 100_000, 150_000, 300_000, 600_000)
+MARKS = (20_000, 60_000, 100_000, 150_000, 300_000, 600_000)
 
 
 def rates(recs: list[dict]) -> list[float]:
