@@ -40,14 +40,20 @@ def core_seconds(run: RunDir, seed: int, step: int, threads: int) -> float:
     return float(read_meta(run.snapshot(seed, "diffusion", step))["train_seconds"]) * threads
 
 
-def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label: str, extra: list[str], only: list[int] | None = None) -> list[dict]:
+def evaluated(run: RunDir, seed: int, step: int, label: str) -> bool:
+    """Whether the step's snapshot of `seed` has a tagged evaluation already (evaluate_snapshot's tags)."""
+    base = f"step{step}" + (f"-{label}" if label else "")
+    return any((run.root / f"results-{tag}.json").exists() for tag in (base, f"{base}-seed{seed}"))
+
+
+def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label: str, extra: list[str], only: list[int] | None = None, cached: bool = False) -> list[dict]:
     rows = []
     threads = load_config(run).threads or os.cpu_count() or 1
     trained = [s for s in seeds if run.snapshots(s, "diffusion")]
     if not trained:
         raise SystemExit(f"recipe {name}: no snapshots for seeds {seeds} in {run.root}; train it with --snapshot-every N")
     for seed in trained:  # a recipe may have fewer seeds than asked for: the table's seed column says which
-        for step in [s for s in run.snapshots(seed, "diffusion") if not only or s in only]:
+        for step in [s for s in run.snapshots(seed, "diffusion") if (not only or s in only) and (not cached or evaluated(run, seed, s, label))]:
             records, _ = evaluate_snapshot(run.root, seed, step, warm, label, extra)
             secs = core_seconds(run, seed, step, threads)
             for r in records:
@@ -92,6 +98,7 @@ def main() -> None:
     ap.add_argument("--label", default="", help="tags the evaluations made with the planner flags after --")
     ap.add_argument("--out", type=Path, required=True, help="writes OUT.csv, OUT.md, OUT.png")
     ap.add_argument("--steps", type=int, nargs="+", default=None, help="evaluate only these kept steps (default: every snapshot)")
+    ap.add_argument("--cached", action="store_true", help="only the snapshots evaluated already (no new evaluation)")
     ap.add_argument("--raw", action="append", default=[], metavar="NAME", help="also recipe NAME's raw weights beside its EMA (`--eval.weights raw`), as NAME-raw")
     argv = sys.argv[1:]
     cut = argv.index("--") if "--" in argv else len(argv)
@@ -109,9 +116,9 @@ def main() -> None:
     unknown = [n for n in args.raw if n not in runs]
     if unknown:
         ap.error(f"--raw {', '.join(unknown)}: not a recipe name ({', '.join(runs)})")
-    rows = [row for name, run in recipes for row in recipe_rows(name, run, args.seeds, args.warm_starts, args.label, extra, args.steps)]
+    rows = [row for name, run in recipes for row in recipe_rows(name, run, args.seeds, args.warm_starts, args.label, extra, args.steps, args.cached)]
     raw_flags = [*extra, "--eval.weights", "raw"]
-    rows += [row for name in args.raw for row in recipe_rows(f"{name}-raw", runs[name], args.seeds, args.warm_starts, f"{args.label}-raw", raw_flags, args.steps)]
+    rows += [row for name in args.raw for row in recipe_rows(f"{name}-raw", runs[name], args.seeds, args.warm_starts, f"{args.label}-raw", raw_flags, args.steps, args.cached)]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out.with_suffix(".csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
