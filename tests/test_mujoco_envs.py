@@ -82,7 +82,7 @@ def test_termination_matches_definition(name):
     assert ends == 6
 
 
-DT = {"hopper-param": 0.016, "walker-param": 0.02, "hopper-param-pearl": 0.016, "walker-param-pearl": 0.016}
+DT = {"hopper-param": 0.016, "walker-param": 0.016, "hopper-param-pearl": 0.016, "walker-param-pearl": 0.016}
 OBS = {"cheetah-vel": 20, "cheetah-dir": 20, "ant-dir": 27, "ant-dir-pearl": 27, "hopper-param": 12, "walker-param": 18, "hopper-param-pearl": 11, "walker-param-pearl": 17}
 
 

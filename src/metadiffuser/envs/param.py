@@ -10,7 +10,11 @@ CORRO's variants (environments/mujoco/rand_param_envs/*_rand_params.py), the pap
     hopper-param: all four fields; r = v - 1e-3 ||a||^2 (no alive bonus); never terminates;
                   obs 12-D = qpos (x included) + qvel, unclipped; frame_skip 4 (dt 0.016)
     walker-param: body_mass and geom_friction only; r = v + 1 - 1e-3 ||a||^2; ends when the torso
-                  height qpos[1] <= 0.5; obs 18-D = qpos + qvel, unclipped; frame_skip 5 (dt 0.02)
+                  height qpos[1] <= 0.5; obs 18-D = qpos + qvel, unclipped; frame_skip 4 (dt 0.016)
+
+Walker's frame skip: walker2d_rand_params.py passes 5, but rand_param_envs' RandomEnv.__init__ calls
+MujocoEnv.__init__(self, file_name, 4) whatever it is given, so CORRO's Walker (and the paper's data)
+ran at frame_skip 4, as every other rand_param_envs family.
 
 rand_param_envs' variants (`hopper-param-pearl`, `walker-param-pearl`): all four fields,
 r = v + 1 - 1e-3 ||a||^2, dt 0.016, Gymnasium's observations (11-D / 17-D, qvel clipped) and
@@ -121,13 +125,13 @@ class HopperParamFamily(_CorroObservation, _ParamFamily):
 
 
 class WalkerParamFamily(_CorroObservation, _ParamFamily):
-    """CORRO's Walker-Param (the paper's): mass and friction vary, frame_skip 5 (dt 0.02), ends at
+    """CORRO's Walker-Param (the paper's): mass and friction vary, frame_skip 4 (dt 0.016), ends at
     torso height <= 0.5, 18-D observation."""
 
     name = "walker-param"
     variant = "corro"
     gym_id = "Walker2d-v5"
-    gym_kwargs = {"reset_noise_scale": 5e-3, "frame_skip": 5, "terminate_when_unhealthy": False}
+    gym_kwargs = {"reset_noise_scale": 5e-3, "frame_skip": 4, "terminate_when_unhealthy": False}
     obs_dim = 18
     act_dim = 6
     shapes = WALKER_SHAPES
