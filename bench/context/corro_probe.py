@@ -18,6 +18,12 @@ The variants are CORRO's choices and ours:
                         task, so the reward's level no longer tells the anchor's task from the
                         negatives' (each task's own expert earns the high rewards).
   --qualities           which data the encoder learns from (CORRO: every quality in the replay buffers).
+  --input   transition  (CORRO) the encoder embeds (s, a, r, s');
+            delta       (s, a, r, s' - s), the change scaled to unit spread per dimension: on a
+                        dynamics-varying family the task lives in a few percent of s', drowned by s;
+            residual    (s, a, r, s' - P(s, a)), P a dynamics model of the pooled training tasks,
+                        scaled the same way: what this task's dynamics add to the average task's;
+            residual-only (r, s' - P(s, a)) without (s, a).
 
 Usage: python bench/context/corro_probe.py RUN_DIR [--steps 3000] [--relabel cvae] [--anchor real]
        [--qualities expert medium random] [--temperature 0.1] [--negatives 16] [--csv FILE]
@@ -88,6 +94,36 @@ class Relabeller:
         return torch.cat([s, a, r[..., None], s2], -1)
 
 
+def _features(kind: str, flat: torch.Tensor, o: int, a: int, steps: int, gen: torch.Generator):
+    """What the encoder embeds of normalised rows [..., D] (see --input): s' measured from s
+    (delta) or from a pooled dynamics model's P(s, a) (residual: one RelabelModel task for all
+    training tasks' rows, fit for `steps` steps), scaled to unit spread per dimension; with
+    `-only`, without (s, a)."""
+    if kind == "transition":
+        return lambda x: x
+    if kind == "delta":
+        base = lambda x: x[..., :o]  # noqa: E731
+    else:
+        model = RelabelModel(o, a, 1)
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        for _ in range(steps):
+            i = torch.randint(0, len(flat), (256,), generator=gen)
+            s, act, r, s2 = flat[i, :o], flat[i, o : o + a], flat[i, o + a], flat[i, o + a + 1 :]
+            loss = model.loss(s, act, r, s2, torch.zeros(len(i), dtype=torch.long))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        model.eval()
+
+        @torch.no_grad()
+        def base(x: torch.Tensor) -> torch.Tensor:
+            return model(x[..., :o], x[..., o : o + a], torch.zeros(x.shape[:-1], dtype=torch.long))[1]
+
+    scale = 1.0 / (flat[:, o + a + 1 :] - base(flat)).std(0).clamp_min(1e-6)
+    keep = slice(o + a, o + a + 1) if kind.endswith("-only") else slice(0, o + a + 1)
+    return lambda x: torch.cat([x[..., keep], (x[..., o + a + 1 :] - base(x)) * scale], -1)
+
+
 def ridge(Z: np.ndarray, Y: np.ndarray, lam: float = 1e-3) -> np.ndarray:
     Zb = np.concatenate([Z, np.ones((len(Z), 1))], 1)
     return np.linalg.solve(Zb.T @ Zb + lam * np.eye(Zb.shape[1]), Zb.T @ Y)
@@ -129,6 +165,9 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
     }
 
 
+COLUMN_DEFAULTS = {"input": "transition"}  # columns added later, as the rows before them ran
+
+
 def _cell(column: str, value: str | None) -> str:
     if not value or value == "nan":
         return "-"
@@ -141,11 +180,12 @@ def markdown(path: Path) -> str:
     """The rows of a --csv file as the Markdown table the docs publish."""
     with path.open() as f:
         rows = list(csv.DictReader(f))
-    cols = ["env", "method", "relabel", "anchor", "set_size", "qualities", "steps", "other", "seed"]
+    cols = ["env", "method", "relabel", "anchor", "set_size", "input", "qualities", "steps", "other", "seed"]
     cols += ["loo_error", "guess_error", "test_error", "window_error", "window_guess", "spread_ratio", "final_loss", "seconds"]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     usual = {"temperature": 0.1, "negatives": 16, "lr": 3e-4, "hidden": 128, "z_dim": 64}  # the defaults at our run settings
     for r in rows:
+        r = {**COLUMN_DEFAULTS, **{k: v for k, v in r.items() if v}}
         r["other"] = ", ".join(f"{k} {r[k]}" for k, v in usual.items() if r.get(k) and float(r[k]) != v) or "-"
         cells = [r.get(c, "") for c in cols]
         out.append("| " + " | ".join(_cell(c, v) for c, v in zip(cols, cells)) + " |")
@@ -169,6 +209,7 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--hidden", type=int, default=None, help="encoder width (default: the run's context.enc_hidden)")
     ap.add_argument("--z-dim", type=int, default=None, help="embedding size (default: the run's context.z_dim)")
+    ap.add_argument("--input", choices=("transition", "delta", "residual", "residual-only"), default="transition", help="what the encoder embeds of a transition")
     ap.add_argument("--probe-rows", type=int, default=2000, help="transitions per task the probe averages")
     ap.add_argument("--probe-window", type=int, default=8, help="transitions per window of the window probe")
     ap.add_argument("--seed", type=int, default=0)
@@ -205,17 +246,23 @@ def main() -> None:
     def sample(tasks: torch.Tensor) -> torch.Tensor:
         return flat[offsets[tasks] + (torch.rand(tasks.shape, generator=gen) * sizes[tasks]).long()]
 
-    D, c = flat.shape[1], cfg.context
+    c = cfg.context
     hidden, z_dim = args.hidden or c.enc_hidden, args.z_dim or c.z_dim
     T, B, n = len(train), args.batch, args.negatives
     relabel = None
+    features = _features(args.input, flat, o, a, args.relabel_steps, gen)
+    d_in = features(flat[:1]).shape[-1]
     if args.method == "corro":
         relabel = Relabeller(args.relabel, flat, task_of, family, train, norms, args.relabel_steps if args.relabel != "gt" else 0, gen)
-        enc: torch.nn.Module = CorroEncoder(D, 1, z_dim, hidden)
-        embed = enc.embed
+        enc: torch.nn.Module = CorroEncoder(d_in, 1, z_dim, hidden)
+        raw_embed = enc.embed
     else:
-        enc = FocalEncoder(D, 1, z_dim, hidden)
-        embed = enc.net
+        enc = FocalEncoder(d_in, 1, z_dim, hidden)
+        raw_embed = enc.net
+
+    def embed(x: torch.Tensor) -> torch.Tensor:
+        return raw_embed(features(x))
+
     relabel_seconds = time.time() - t0
     opt = torch.optim.Adam(enc.parameters(), lr=args.lr)
     loss = torch.zeros(())
@@ -275,6 +322,7 @@ def main() -> None:
         "temperature": args.temperature,
         "negatives": n,
         "set_size": args.set_size,
+        "input": args.input,
         "lr": args.lr,
         "hidden": hidden,
         "z_dim": z_dim,
@@ -287,12 +335,23 @@ def main() -> None:
         f"task-mean spread / within-task spread {res['spread_ratio']:.3f}; final loss {res['final_loss']:.4f} (chance {chance:.4f}); {res['seconds']:.0f} s"
     )
     if args.csv:
-        new = not args.csv.exists()
-        with args.csv.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=[*settings, *res])
-            if new:
-                w.writeheader()
-            w.writerow({**settings, **{k: round(v, 5) for k, v in res.items()}})
+        append_row(args.csv, {**settings, **{k: round(v, 5) for k, v in res.items()}})
+
+
+def append_row(path: Path, row: dict) -> None:
+    """Append `row` to the CSV at `path`; rows written before a column existed get its default
+    (a new setting's CORRO value), so the file keeps one header."""
+    old: list[dict] = []
+    if path.exists():
+        with path.open() as f:
+            old = list(csv.DictReader(f))
+    fields = list(row) + [k for r in old for k in r if k not in row]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(dict.fromkeys(fields)))
+        w.writeheader()
+        for r in old:
+            w.writerow({**COLUMN_DEFAULTS, **r})
+        w.writerow(row)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 Trains the family's SAC expert (its default settings: backend, shaping) on tasks whose parameter
 exponents are scaled by `--scale` (0: every episode is the nominal, unrandomised robot; 1: the
-family's distribution, as `metadiffuser expert train`), and every 10k steps evaluates the actor on
+family's distribution, as `metadiffuser expert train`), and every 10k steps (`--every`) evaluates the actor on
 the nominal task (2 episodes), on the test tasks scaled the same way and on the real test tasks (one
 episode each), with the benchmark's reward. With `--test-task K` every training episode is test task K
 instead (a per-task expert, as the paper's), and its return on that task is reported too (the
@@ -12,6 +12,10 @@ evaluation goes to stdout and `--out`.
 
     python bench/experts/task_spread.py --env hopper-param --scale 0 --steps 80000 --out hop-nominal.jsonl
     python bench/experts/task_spread.py --env hopper-param --test-task 0 --steps 80000
+
+`--init-from RUN` starts from the learner state of an expert run (`metadiffuser expert train --out
+RUN`: actor, critics, entropy coefficient, not its replay buffer) with that run's settings (then
+`--set`): a per-task fine-tune of the conditioned expert.
 """
 
 from __future__ import annotations
@@ -20,14 +24,17 @@ import argparse
 import dataclasses
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from metadiffuser.checkpoint import load_checkpoint
 from metadiffuser.data.collect import rollout
 from metadiffuser.envs.base import Task
-from metadiffuser.experts.config import ExpertConfig
+from metadiffuser.experts.config import ExpertConfig, read_expert_config
 from metadiffuser.experts.sac import TaskSamplingEnv, actor_snapshot, default_expert_config, expert_policy, make_model, mujoco_family
+from metadiffuser.experts.train_state import backend
 
 
 class ScaledTasks(TaskSamplingEnv):
@@ -73,24 +80,32 @@ def main() -> None:
     ap.add_argument("--env", default="hopper-param")
     ap.add_argument("--scale", type=float, default=0.0)
     ap.add_argument("--steps", type=int, default=80_000)
+    ap.add_argument("--every", type=int, default=10_000, help="env steps between evaluations")
     ap.add_argument("--test-task", type=int, default=None, help="train on this test task only (a per-task expert)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="change an ExpertConfig field (repeatable)")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--init-from", type=Path, default=None, metavar="RUN", help="start from this expert run's learner state (a fine-tune)")
     args = ap.parse_args()
     family = mujoco_family(args.env)
-    cfg = with_settings(dataclasses.replace(default_expert_config(args.env), steps=args.steps, threads=1), args.set)
+    base = read_expert_config(args.init_from) if args.init_from else default_expert_config(args.env)
+    if base.env != args.env:
+        raise SystemExit(f"--init-from {args.init_from} is a {base.env} expert, not {args.env}")
+    cfg = with_settings(dataclasses.replace(base, steps=args.steps, threads=1), args.set)
     print(json.dumps({"config": cfg.to_json(), "scale": args.scale, "test_task": args.test_task}), flush=True)
     torch.set_num_threads(1)
     test = family.test_tasks()
     own = test[args.test_task] if args.test_task is not None else None
     model = make_model(cfg, ScaledTasks(family, cfg.seed, cfg.train_shaping, args.scale, None if own is None else own.params), "cpu")
+    if args.init_from:
+        tensors, meta = load_checkpoint(args.init_from / "train_state.safetensors", "sac-train-state")
+        backend(cfg.backend).load_state(model, {k: v for k, v in tensors.items() if not k.startswith("replay.")}, meta["param_groups"])
     nominal = Task(family.name, 0, np.zeros_like(test[0].params))
     t0 = time.time()
-    for k in range(args.steps // 10_000):
-        model.learn(10_000, reset_num_timesteps=False)
+    for k in range(args.steps // args.every):
+        model.learn(args.every, reset_num_timesteps=False)
         policy = expert_policy(family, actor_snapshot(model, family, cfg))
         rec = {
-            "step": (k + 1) * 10_000,
+            "step": (k + 1) * args.every,
             "nominal": mean_return(family, [nominal], policy, 2, seed=5),
             **({"scaled_test": mean_return(family, [Task(t.family, t.index, t.params * args.scale) for t in test], policy, 1, seed=7)} if own is None else {}),
             "test": mean_return(family, test, policy, 1, seed=7),
