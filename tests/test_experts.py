@@ -319,3 +319,44 @@ def test_learner_settings_are_checked_and_old_configs_read_as_plain_sac():
         ExpertConfig(backend="sbx", dropout=1.5)
     old = {k: v for k, v in SBX_TINY.to_json().items() if k not in ("algo", "critic_hidden", "layer_norm", "dropout", "renorm_warmup")}
     assert config_identity(old) == SBX_TINY.identity() != ExpertConfig(**{**SBX_TINY.to_json(), "algo": "tqc"}).identity()
+
+
+def test_a_per_task_expert_trains_and_is_evaluated_on_its_task_starting_from_a_conditioned_run(trained_sbx, tmp_path):
+    """`task` makes every training episode that one task and evaluates there; `init_from` starts the
+    learner from another run's networks (not its replay buffer or step count); a run with other
+    network sizes cannot be the start."""
+    from metadiffuser.envs import get_family
+    from metadiffuser.experts.sac import TaskSamplingEnv, evaluate_policy, expert_policy, make_model, own_task
+    from metadiffuser.experts.sbx_backend import state_tensors
+    from metadiffuser.experts.train_state import load_learner_state
+
+    family = get_family("hopper-param")
+    env = TaskSamplingEnv(family, 0, task_pool="family", task=7)
+    for _ in range(3):
+        obs, _ = env.reset()
+        assert np.array_equal(env.params, family.all_tasks()[7].params) and np.allclose(obs[family.obs_dim :], family.expert_features(env.params))
+    cfg = ExpertConfig(**{**SBX_TINY.to_json(), "task": 7, "init_from": str(trained_sbx)})
+    model = make_model(cfg, env, "cpu")
+    load_learner_state(trained_sbx, model, cfg)
+    from safetensors.torch import load_file
+
+    saved = {k: v for k, v in load_file(str(trained_sbx / "train_state.safetensors")).items() if k.startswith("sbx.")}
+    assert all(torch.equal(saved[k], v) for k, v in state_tensors(model).items())
+    assert model.num_timesteps == 0 and model.replay_buffer.pos == 0 and not model.replay_buffer.full
+    policy = expert_policy(family, load_actor(trained_sbx / "snapshots" / "step_00000400.safetensors", "hopper-param")[0])
+    from metadiffuser.data.collect import rollout
+
+    own = float(np.mean([ep.episode_return for ep in rollout(family, own_task(family, 7), policy, 3, 777)]))
+    assert evaluate_policy(family, policy, task=7) == pytest.approx(own) != pytest.approx(evaluate_policy(family, policy))
+    out = tmp_path / "task_07"
+    train_expert(cfg, out, log=lambda *_: None, progress=False)
+    assert [r["step"] for r in read_progress(out)] == [200, 400]
+    assert json.loads((out / "expert_config.json").read_text())["task"] == 7
+    with pytest.raises(ValueError, match="hidden"):
+        train_expert(ExpertConfig(**{**cfg.to_json(), "hidden": (8, 8)}), tmp_path / "other", log=lambda *_: None, progress=False)
+    with pytest.raises(FileNotFoundError, match="init_from"):
+        train_expert(ExpertConfig(**{**cfg.to_json(), "init_from": str(tmp_path / "none")}), tmp_path / "none-start", log=lambda *_: None, progress=False)
+    with pytest.raises(ValueError, match="task 40"):
+        TaskSamplingEnv(family, 0, task=40)
+    with pytest.raises(ValueError, match="task"):
+        ExpertConfig(task=-2)

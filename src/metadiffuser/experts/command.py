@@ -1,8 +1,10 @@
-"""`metadiffuser expert train|export`: train a family's SAC expert (resumable), ship its best snapshot."""
+"""`metadiffuser expert train|train-tasks|export`: train a family's SAC expert (resumable), one
+expert per task (each in OUT/task_KK), ship the best snapshot."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -10,16 +12,18 @@ import tyro
 
 from metadiffuser.experts.config import ExpertConfig
 from metadiffuser.experts.export import export_expert
-from metadiffuser.experts.sac import default_expert_config, train_expert
+from metadiffuser.experts.sac import default_expert_config, mujoco_family, train_expert
+
+ACTIONS = ("train", "train-tasks", "export")
 
 
 def main(argv: list[str]) -> int:
-    """`metadiffuser expert train|export ARGS`."""
-    if any(a in ("-h", "--help") for a in argv) and argv[0] not in ("train", "export"):
-        print("usage: metadiffuser expert train|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")
+    """`metadiffuser expert train|train-tasks|export ARGS`."""
+    if any(a in ("-h", "--help") for a in argv) and argv[0] not in ACTIONS:
+        print("usage: metadiffuser expert train|train-tasks|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")
         return 0
-    if not argv or argv[0] not in ("train", "export"):
-        print("metadiffuser expert: choose `train` or `export`", file=sys.stderr)
+    if not argv or argv[0] not in ACTIONS:
+        print("metadiffuser expert: choose `train`, `train-tasks` or `export`", file=sys.stderr)
         return 2
     action, rest = argv[0], argv[1:]
     pre = argparse.ArgumentParser(prog=f"metadiffuser expert {action}", add_help=False)
@@ -28,6 +32,7 @@ def main(argv: list[str]) -> int:
     pre.add_argument("--dest", type=Path, default=None, help="export: weights folder (default: the package's shipped weights)")
     pre.add_argument("--quiet", action="store_true")
     pre.add_argument("--rerank", type=int, default=3, help="export: evaluate the N best snapshots again, keep the best (0: off)")
+    pre.add_argument("--tasks", type=int, nargs="+", default=None, help="train-tasks: which tasks (Task.index; default: all), one expert each in OUT/task_KK")
     known, rest = pre.parse_known_args(rest)
     if any(a in ("-h", "--help") for a in rest):
         print(pre.format_help())
@@ -39,5 +44,10 @@ def main(argv: list[str]) -> int:
         return 0
     base = default_expert_config(known.env)
     cfg = tyro.cli(ExpertConfig, default=base, args=rest, prog="metadiffuser expert train", config=(tyro.conf.FlagConversionOff,))
-    train_expert(cfg, out, progress=not known.quiet)
+    if action == "train":
+        train_expert(cfg, out, progress=not known.quiet)
+        return 0
+    tasks = known.tasks if known.tasks is not None else [t.index for t in mujoco_family(known.env).all_tasks()]
+    for k in tasks:  # each resumes or skips on its own: rerun the same command to continue
+        train_expert(dataclasses.replace(cfg, task=k), out / f"task_{k:02d}", progress=not known.quiet)
     return 0

@@ -50,6 +50,13 @@ class ExpertConfig:
     layer_norm: bool = False
     dropout: float = 0.0
     renorm_warmup: int = 100_000
+    # A per-task expert: every training episode is the family's task `task` (Task.index, 0..39) and
+    # evaluations are on that task; -1 trains on `task_pool`. `init_from`, an `expert train` run
+    # directory, starts the learner from that run's last state (actor, critics, entropy coefficient,
+    # not its replay buffer): a per-task fine-tune of the conditioned expert, as the paper's per-task
+    # SAC experts are approached on this machine's budget.
+    task: int = -1
+    init_from: str = ""
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -69,6 +76,8 @@ class ExpertConfig:
         sbx_only = {"algo": self.algo != "sac", "critic_hidden": bool(self.critic_hidden), "layer_norm": self.layer_norm, "dropout": self.dropout != 0.0}
         if self.backend != "sbx" and any(sbx_only.values()):
             raise ValueError(f"{[k for k, v in sbx_only.items() if v]} need --backend sbx (stable-baselines3 has plain SAC only)")
+        if self.task < -1:
+            raise ValueError(f"task must be a task index >= 0 or -1 (the pool), got {self.task}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 
@@ -91,6 +100,8 @@ LEGACY_DEFAULTS = {
     "layer_norm": False,
     "dropout": 0.0,
     "renorm_warmup": 100_000,
+    "task": -1,
+    "init_from": "",
 }
 BACKENDS = ("sb3", "sbx")
 ALGOS = ("sac", "crossq", "tqc")

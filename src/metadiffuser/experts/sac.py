@@ -40,7 +40,7 @@ from metadiffuser.envs.base import Task
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor, save_actor
 from metadiffuser.experts.config import DEFAULTS, TASK_POOLS, ExpertConfig, config_identity, sac_ent_coef
-from metadiffuser.experts.train_state import backend, load_train_state, save_train_state
+from metadiffuser.experts.train_state import backend, load_learner_state, load_train_state, save_train_state
 from metadiffuser.experts.training_log import record_process
 from metadiffuser.resume import StopRequest
 from metadiffuser.runtime import Log, resolve_device, tb_writer
@@ -71,11 +71,13 @@ class TaskSamplingEnv(gym.Env):
     own tasks: `task_pool`); the observation carries the task's ground-truth features, so one policy
     can act well in all of them."""
 
-    def __init__(self, family: MujocoFamily, seed: int, shaping: str = "", task_pool: str = "sampled"):
+    def __init__(self, family: MujocoFamily, seed: int, shaping: str = "", task_pool: str = "sampled", task: int = -1):
         if task_pool not in TASK_POOLS:
             raise ValueError(f"unknown task_pool {task_pool!r}; choose from {TASK_POOLS}")
         self.family, self.shaping = family, shaping
         self.pool = np.stack([t.params for t in family.all_tasks()]) if task_pool == "family" else None
+        if task >= 0:  # a per-task expert: the pool is that one task
+            self.pool = own_task(family, task).params[None]
         self.rng = np.random.default_rng(seed)
         first = self._draw()
         self.env = family.make_env(Task(family.name, 0, first))
@@ -108,6 +110,14 @@ class TaskSamplingEnv(gym.Env):
         return self._obs(obs), r, term, trunc, info
 
 
+def own_task(family: MujocoFamily, index: int) -> Task:
+    """The family's task with this Task.index (a per-task expert's task)."""
+    tasks = family.all_tasks()
+    if not 0 <= index < len(tasks):
+        raise ValueError(f"task {index}: {family.name} has tasks 0..{len(tasks) - 1}")
+    return tasks[index]
+
+
 def expert_policy(family: MujocoFamily, actor: SquashedGaussianActor) -> ExpertPolicy:
     def act(obs: np.ndarray, params: np.ndarray) -> np.ndarray:
         feats = np.broadcast_to(family.expert_features(params), (*np.shape(obs)[:-1], family.feature_dim))
@@ -122,8 +132,9 @@ def evaluation_tasks(family: MujocoFamily) -> tuple[list[Task], int]:
     return tasks, max(1, math.ceil(10 / len(tasks)))
 
 
-def evaluate_policy(family: MujocoFamily, policy, seed: int = 777) -> float:
-    tasks, n = evaluation_tasks(family)
+def evaluate_policy(family: MujocoFamily, policy, seed: int = 777, task: int = -1) -> float:
+    """Mean return on the test tasks (about 10 episodes); with `task` >= 0, 3 episodes of that task."""
+    tasks, n = ([own_task(family, task)], 3) if task >= 0 else evaluation_tasks(family)
     return float(np.mean([ep.episode_return for k, t in enumerate(tasks) for ep in rollout(family, t, policy, n, seed + 100 * k)]))
 
 
@@ -182,9 +193,12 @@ def train_expert(cfg: ExpertConfig, out: Path, log: Log = print, progress: bool 
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    model = make_model(cfg, TaskSamplingEnv(family, cfg.seed, cfg.train_shaping, cfg.task_pool), device)
+    model = make_model(cfg, TaskSamplingEnv(family, cfg.seed, cfg.train_shaping, cfg.task_pool, cfg.task), device)
     state_path = out / "train_state.safetensors"
     start = load_train_state(state_path, model, cfg) if state_path.exists() else 0
+    if not start and cfg.init_from:
+        load_learner_state(Path(cfg.init_from), model, cfg)
+        log(f"[expert] starting from the learner state of {cfg.init_from}")
     if start >= cfg.steps:
         log(f"[expert] {out} already trained for {start} steps")
         return out
@@ -213,7 +227,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log: Log = print, progress: bool 
             self.last = n
             if evaluation_due(prev, n, cfg.eval_every, cfg.steps):
                 actor = actor_snapshot(self.model, family, cfg)
-                ret = evaluate_policy(family, expert_policy(family, actor))
+                ret = evaluate_policy(family, expert_policy(family, actor), task=cfg.task)
                 save_actor(out / "snapshots" / f"step_{n:08d}.safetensors", actor, {"family": cfg.env, "step": n, "eval_return": ret})
                 save_train_state(state_path, self.model, cfg)
                 rec = {"step": n, "eval_return": ret, "seconds": time.time() - t0}

@@ -4,6 +4,7 @@ JSON, nothing pickled) of either."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +16,7 @@ import torch
 from metadiffuser.checkpoint import load_checkpoint, save_checkpoint
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor
 from metadiffuser.experts import sbx_backend
-from metadiffuser.experts.config import config_identity
+from metadiffuser.experts.config import LEGACY_DEFAULTS, config_identity
 from metadiffuser.resume import load_optimizer, optimizer_tensors
 
 
@@ -109,3 +110,23 @@ def load_train_state(path: Path, model, cfg) -> int:
     model._n_updates = meta["n_updates"]
     model._episode_num = meta["episode_num"]
     return model.num_timesteps
+
+
+# What a fine-tune must share with the run it starts from: the learner and its networks' shapes.
+LEARNER_KEYS = ("env", "backend", "algo", "hidden", "critic_hidden", "layer_norm", "dropout")
+
+
+def load_learner_state(run: Path, model, cfg) -> None:
+    """Start `model` from another run's last learner state (networks, optimisers, entropy
+    coefficient), leaving its replay buffer and step count fresh: a fine-tune. The two runs must
+    share the learner and its network sizes."""
+    path = Path(run) / "train_state.safetensors"
+    if not path.exists():
+        raise FileNotFoundError(f"init_from {run}: no train_state.safetensors there (train it with `metadiffuser expert train --out {run}`)")
+    tensors, meta = load_checkpoint(path, "sac-train-state")
+    src = {**LEGACY_DEFAULTS, **meta["config"]}
+    mine = cfg.to_json()
+    differ = [k for k in LEARNER_KEYS if json.dumps(src.get(k)) != json.dumps(mine[k])]
+    if differ:
+        raise ValueError(f"init_from {run} was trained with other {differ} ({ {k: src.get(k) for k in differ} }); a fine-tune keeps the learner and its sizes")
+    backend(cfg.backend).load_state(model, {k: v for k, v in tensors.items() if not k.startswith("replay.")}, meta["param_groups"])

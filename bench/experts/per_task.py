@@ -1,0 +1,91 @@
+"""Per-task experts against the conditioned one, task by task.
+
+Reads the per-task runs of `metadiffuser expert train-tasks --out DIR` (DIR/task_KK, each with its
+progress.jsonl and snapshots), takes each run's best training-time evaluation (3 episodes of its
+task) and scores it again on other seeds, beside the conditioned expert on the same task and seeds
+(the shipped one, or the `expert.safetensors` exported to `--experts-dir`). Prints a Markdown table
+with the means over the tasks and the paper's Oracle, and writes PREFIX.csv / PREFIX.md with `--out`.
+
+    python bench/experts/per_task.py --run runs/experts-tasks/hopper-param [--experts-dir DIR] [--episodes 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from metadiffuser.data.collect import rollout
+from metadiffuser.envs.shipped_experts import load_actor, load_shipped_actor
+from metadiffuser.experts.config import read_expert_config
+from metadiffuser.experts.export import RERANK_SEED, read_progress
+from metadiffuser.experts.sac import expert_policy, mujoco_family, own_task
+
+PAPER_ORACLE = {"hopper-param": 429.6, "walker-param": 447.2, "ant-dir": 314.4, "cheetah-vel": -32.4, "cheetah-dir": 943.4}
+
+
+def task_return(family, index: int, policy, episodes: int) -> float:
+    return float(np.mean([ep.episode_return for ep in rollout(family, own_task(family, index), policy, episodes, RERANK_SEED + index)]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--run", type=Path, required=True, help="the --out of `metadiffuser expert train-tasks`")
+    ap.add_argument("--experts-dir", type=Path, default=None, help="the conditioned expert to compare with (default: the shipped one)")
+    ap.add_argument("--episodes", type=int, default=6, help="episodes per task for the re-scoring")
+    ap.add_argument("--out", type=Path, default=None, help="write PREFIX.csv and PREFIX.md")
+    args = ap.parse_args()
+    runs = sorted(p for p in args.run.glob("task_*") if (p / "progress.jsonl").exists())
+    if not runs:
+        raise SystemExit(f"no per-task runs (task_KK/progress.jsonl) under {args.run}")
+    env = read_expert_config(runs[0]).env
+    family = mujoco_family(env)
+    cond_actor = load_actor(args.experts_dir / env / "expert.safetensors", env)[0] if args.experts_dir else load_shipped_actor(env, "expert")
+    conditioned = expert_policy(family, cond_actor)
+    test = {t.index for t in family.test_tasks()}
+    rows = []
+    for run in runs:
+        cfg = read_expert_config(run)
+        records = read_progress(run)
+        best = max(records, key=lambda r: (r["eval_return"], r["step"]))
+        actor = load_actor(run / "snapshots" / f"step_{best['step']:08d}.safetensors", env)[0]
+        seconds = records[-1]["seconds"]
+        rows.append(
+            {
+                "task": cfg.task,
+                "split": "test" if cfg.task in test else "train",
+                "steps_trained": records[-1]["step"],
+                "best_step": best["step"],
+                "best_eval": round(best["eval_return"], 2),
+                "per_task": round(task_return(family, cfg.task, expert_policy(family, actor), args.episodes), 2),
+                "conditioned": round(task_return(family, cfg.task, conditioned, args.episodes), 2),
+                "env_steps_per_s": round(records[-1]["step"] / seconds, 1) if seconds else float("nan"),
+                "init_from": cfg.init_from or "-",
+            }
+        )
+        print(json.dumps(rows[-1]), flush=True)
+    cols = list(rows[0])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
+    for split in ("test", "train"):
+        sel = [r for r in rows if r["split"] == split]
+        if sel:
+            pt, cd = np.mean([r["per_task"] for r in sel]), np.mean([r["conditioned"] for r in sel])
+            lines.append(f"\n{split} tasks ({len(sel)}): per-task {pt:.1f}, conditioned {cd:.1f} (paper's Oracle on the test tasks: {PAPER_ORACLE.get(env, '-')})")
+    lines.append(f"\n{args.episodes} episodes per task (seeds {RERANK_SEED} + task), deterministic actors, 200 steps.")
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        with args.out.with_suffix(".csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            w.writerows(rows)
+        args.out.with_suffix(".md").write_text(f"# Per-task experts on {env}\n\n{text}\n")
+
+
+if __name__ == "__main__":
+    main()
