@@ -321,7 +321,17 @@ def test_learner_settings_are_checked_and_old_configs_read_as_plain_sac():
     assert config_identity(old) == SBX_TINY.identity() != ExpertConfig(**{**SBX_TINY.to_json(), "algo": "tqc"}).identity()
 
 
-def test_a_per_task_expert_trains_and_is_evaluated_on_its_task_starting_from_a_conditioned_run(trained_sbx, tmp_path):
+@pytest.fixture(scope="module")
+def per_task_runs(trained_sbx, tmp_path_factory):
+    """Per-task experts of tasks 3 and 7, fine-tuned from the conditioned SBX run."""
+    out = tmp_path_factory.mktemp("tasks")
+    for k in (3, 7):
+        cfg = ExpertConfig(**{**SBX_TINY.to_json(), "task": k, "init_from": str(trained_sbx)})
+        train_expert(cfg, out / f"task_{k:02d}", log=lambda *_: None, progress=False)
+    return out
+
+
+def test_a_per_task_expert_trains_and_is_evaluated_on_its_task_starting_from_a_conditioned_run(trained_sbx, per_task_runs, tmp_path):
     """`task` makes every training episode that one task and evaluates there; `init_from` starts the
     learner from another run's networks (not its replay buffer or step count); a run with other
     network sizes cannot be the start."""
@@ -348,8 +358,7 @@ def test_a_per_task_expert_trains_and_is_evaluated_on_its_task_starting_from_a_c
 
     own = float(np.mean([ep.episode_return for ep in rollout(family, own_task(family, 7), policy, 3, 777)]))
     assert evaluate_policy(family, policy, task=7) == pytest.approx(own) != pytest.approx(evaluate_policy(family, policy))
-    out = tmp_path / "task_07"
-    train_expert(cfg, out, log=lambda *_: None, progress=False)
+    out = per_task_runs / "task_07"
     assert [r["step"] for r in read_progress(out)] == [200, 400]
     assert json.loads((out / "expert_config.json").read_text())["task"] == 7
     with pytest.raises(ValueError, match="hidden"):
@@ -360,3 +369,39 @@ def test_a_per_task_expert_trains_and_is_evaluated_on_its_task_starting_from_a_c
         TaskSamplingEnv(family, 0, task=40)
     with pytest.raises(ValueError, match="task"):
         ExpertConfig(task=-2)
+
+
+def test_distillation_teaches_one_conditioned_student_each_tasks_teacher(trained_sbx, per_task_runs, tmp_path):
+    """Per-task runs fine-tuned from a conditioned run distil into one actor: the student starts
+    from the conditioned run's best snapshot, moves toward each task's teacher on the states it
+    visits, and lands as <env>/expert.safetensors (+ the shipped medium) that a family can use."""
+    from metadiffuser.envs import get_family
+    from metadiffuser.experts.distill import DistillConfig, _inputs, best_teachers, distill_run
+    from metadiffuser.experts.sac import own_task
+
+    teachers = best_teachers(per_task_runs)
+    assert sorted(teachers) == [3, 7]
+    family = get_family("hopper-param")
+    start = load_actor(trained_sbx / "snapshots" / "step_00000400.safetensors", "hopper-param")[0]
+
+    def gap(actor) -> float:  # mean squared distance to each task's teacher on that teacher's states
+        out = []
+        for k, teacher in teachers.items():
+            task = own_task(family, k)
+            from metadiffuser.data.collect import rollout
+            from metadiffuser.experts.sac import expert_policy
+
+            x = _inputs(family, rollout(family, task, expert_policy(family, teacher), 1, 5)[0].observations[:-1], task.params)
+            out.append(float(np.mean((actor.act(x) - teacher.act(x)) ** 2)))
+        return float(np.mean(out))
+
+    dest = distill_run(per_task_runs, tmp_path / "out", DistillConfig(rounds=1, episodes=1, steps=300, eval_episodes=1), log=lambda *_: None)
+    student, meta = load_actor(dest / "expert.safetensors", "hopper-param")
+    assert meta["teacher_tasks"] == [3, 7] and len(meta["rounds"]) == 2 and meta["teacher_config"]["init_from"] == str(trained_sbx)
+    assert gap(student) < 0.5 * gap(start)
+    assert (dest / "medium.safetensors").exists()
+    family.use_experts_from(tmp_path / "out")
+    x = _inputs(family, np.zeros((1, family.obs_dim)), own_task(family, 3).params)
+    assert np.allclose(family.expert_action(x[:, : family.obs_dim], own_task(family, 3).params), student.act(x))
+    with pytest.raises(FileNotFoundError, match="train-tasks"):
+        best_teachers(tmp_path / "none")

@@ -1,5 +1,6 @@
-"""`metadiffuser expert train|train-tasks|export`: train a family's SAC expert (resumable), one
-expert per task (each in OUT/task_KK), ship the best snapshot."""
+"""`metadiffuser expert train|train-tasks|distill|export`: train a family's SAC expert (resumable),
+one expert per task (each in OUT/task_KK), distil those into one conditioned expert, ship the best
+snapshot."""
 
 from __future__ import annotations
 
@@ -11,25 +12,27 @@ from pathlib import Path
 import tyro
 
 from metadiffuser.experts.config import ExpertConfig
+from metadiffuser.experts.distill import DistillConfig, distill_run
 from metadiffuser.experts.export import export_expert
 from metadiffuser.experts.sac import default_expert_config, mujoco_family, train_expert
 
-ACTIONS = ("train", "train-tasks", "export")
+ACTIONS = ("train", "train-tasks", "distill", "export")
 
 
 def main(argv: list[str]) -> int:
-    """`metadiffuser expert train|train-tasks|export ARGS`."""
+    """`metadiffuser expert train|train-tasks|distill|export ARGS`."""
     if any(a in ("-h", "--help") for a in argv) and argv[0] not in ACTIONS:
-        print("usage: metadiffuser expert train|train-tasks|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")
+        print("usage: metadiffuser expert train|train-tasks|distill|export [--env E] [--out DIR] [...]; `metadiffuser expert train --help` lists the SAC settings")
         return 0
     if not argv or argv[0] not in ACTIONS:
-        print("metadiffuser expert: choose `train`, `train-tasks` or `export`", file=sys.stderr)
+        print(f"metadiffuser expert: choose one of {', '.join(ACTIONS)}", file=sys.stderr)
         return 2
     action, rest = argv[0], argv[1:]
     pre = argparse.ArgumentParser(prog=f"metadiffuser expert {action}", add_help=False)
     pre.add_argument("--env", default="cheetah-vel")
     pre.add_argument("--out", type=Path, default=None)
-    pre.add_argument("--dest", type=Path, default=None, help="export: weights folder (default: the package's shipped weights)")
+    dest_help = "export: weights folder (default: the package's shipped weights); distill: where <env>/expert.safetensors goes (default: runs/experts-distilled)"
+    pre.add_argument("--dest", type=Path, default=None, help=dest_help)
     pre.add_argument("--quiet", action="store_true")
     pre.add_argument("--rerank", type=int, default=3, help="export: evaluate the N best snapshots again, keep the best (0: off)")
     pre.add_argument("--tasks", type=int, nargs="+", default=None, help="train-tasks: which tasks (Task.index; default: all), one expert each in OUT/task_KK")
@@ -41,6 +44,10 @@ def main(argv: list[str]) -> int:
     out = known.out or Path("runs") / "experts" / known.env
     if action == "export":
         export_expert(out, known.dest, rerank=known.rerank)
+        return 0
+    if action == "distill":  # OUT: the train-tasks folder; DEST: where <env>/expert.safetensors goes
+        dcfg = tyro.cli(DistillConfig, args=rest, prog="metadiffuser expert distill", config=(tyro.conf.FlagConversionOff,))
+        distill_run(out, known.dest or Path("runs") / "experts-distilled", dcfg)
         return 0
     base = default_expert_config(known.env)
     cfg = tyro.cli(ExpertConfig, default=base, args=rest, prog="metadiffuser expert train", config=(tyro.conf.FlagConversionOff,))

@@ -1,0 +1,153 @@
+"""One conditioned expert from per-task ones: policy distillation with DAgger.
+
+The paper's Oracle is one SAC expert per task. Here those are fine-tunes of the conditioned expert
+(`metadiffuser expert train-tasks`), each far better on its task than the conditioned policy (Hopper:
+~2x). Forty actors per family would change how a family ships and looks up its expert; a student
+conditioned on the task's features that acts as each task's teacher keeps the one-file format and
+the family's interface (`expert_action(obs, params)`). The student learns on the states it visits
+itself (DAgger, Ross et al. 2011): round 0 rolls out the teachers, each later round the student,
+every state labelled with its task's teacher's action; the student trains on all of them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metadiffuser.data.collect import rollout
+from metadiffuser.data.policies import ExpertPolicy
+from metadiffuser.envs.mujoco_base import MujocoFamily
+from metadiffuser.envs.shipped_experts import SquashedGaussianActor, load_actor, save_actor, shipped_path
+from metadiffuser.experts.config import read_expert_config
+from metadiffuser.experts.export import read_progress
+from metadiffuser.experts.sac import expert_policy, mujoco_family, own_task
+from metadiffuser.experts.training_log import training_provenance
+from metadiffuser.provenance import code_revision, library_versions
+from metadiffuser.runtime import Log
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    rounds: int = 4  # DAgger rounds after the teachers' own rollouts
+    episodes: int = 4  # rollouts per task and round
+    noise_std: float = 0.1  # action noise of every rollout (the data collection's), so states spread
+    steps: int = 2000  # gradient steps per round, on everything gathered so far
+    batch_size: int = 256
+    lr: float = 1e-3
+    eval_episodes: int = 3
+    seed: int = 0
+
+
+def _task_dirs(run: Path) -> dict[int, Path]:
+    """The per-task runs under `run` (task_KK with progress), by task index."""
+    out = {}
+    for d in sorted(Path(run).glob("task_*")):
+        if (d / "progress.jsonl").exists():
+            cfg = read_expert_config(d)
+            if cfg.task < 0:
+                raise ValueError(f"{d} is not a per-task run (its config has task = -1)")
+            out[cfg.task] = d
+    if not out:
+        raise FileNotFoundError(f"no per-task runs (task_KK/progress.jsonl) under {run}; train them with `metadiffuser expert train-tasks`")
+    return out
+
+
+def _best_snapshot(run: Path, env: str) -> SquashedGaussianActor:
+    best = max(read_progress(run), key=lambda r: (r["eval_return"], r["step"]))
+    return load_actor(Path(run) / "snapshots" / f"step_{best['step']:08d}.safetensors", env)[0]
+
+
+def best_teachers(run: Path) -> dict[int, SquashedGaussianActor]:
+    """Each per-task run's (`run`/task_KK) best evaluated snapshot, by task index."""
+    return {k: _best_snapshot(d, read_expert_config(d).env) for k, d in _task_dirs(run).items()}
+
+
+def _inputs(family: MujocoFamily, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
+    feats = np.broadcast_to(family.expert_features(params), (len(obs), family.feature_dim))
+    return np.concatenate([obs, feats], -1).astype(np.float32)
+
+
+def task_returns(family: MujocoFamily, actor: SquashedGaussianActor, tasks: list[int], episodes: int, seed: int) -> dict[int, float]:
+    policy = expert_policy(family, actor)
+    return {k: float(np.mean([ep.episode_return for ep in rollout(family, own_task(family, k), policy, episodes, seed + k)])) for k in tasks}
+
+
+def distill(family: MujocoFamily, teachers: dict[int, SquashedGaussianActor], student: SquashedGaussianActor, cfg: DistillConfig, log: Log = print) -> list[dict]:
+    """Train `student` in place to act as teachers[k] on task k; returns one record per round (the
+    student's deterministic return on each task, the loss, the data size)."""
+    gen = torch.Generator().manual_seed(cfg.seed)
+    opt = torch.optim.Adam(student.parameters(), lr=cfg.lr)
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    history = []
+    for rnd in range(cfg.rounds + 1):
+        for k, teacher in teachers.items():
+            actor = teacher if rnd == 0 else student
+            behaviour = ExpertPolicy(expert_policy(family, actor).expert_fn, cfg.noise_std)
+            task = own_task(family, k)
+            for ep in rollout(family, task, behaviour, cfg.episodes, cfg.seed + 1000 * rnd + 10 * k):
+                x = _inputs(family, ep.observations[:-1], task.params)
+                xs.append(x)
+                ys.append(teacher.act(x).astype(np.float32))
+        X, Y = torch.from_numpy(np.concatenate(xs)), torch.from_numpy(np.concatenate(ys))
+        student.train()
+        for _ in range(cfg.steps):
+            i = torch.randint(0, len(X), (cfg.batch_size,), generator=gen)
+            loss = (student(X[i]) - Y[i]).pow(2).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        last = float(loss.detach())
+        student.eval()
+        returns = task_returns(family, student, list(teachers), cfg.eval_episodes, 777)
+        history.append({"round": rnd, "transitions": len(X), "loss": last, "mean_return": float(np.mean(list(returns.values()))), "returns": returns})
+        log(f"[distill] round {rnd}: {len(X)} labelled states, loss {last:.5f}, student mean return {history[-1]['mean_return']:.1f}")
+    return history
+
+
+def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> Path:
+    """Distil the per-task experts under `run` into one conditioned actor, written as `dest`/<env>/
+    expert.safetensors (+ JSON: the teachers, the rounds' returns), with the shipped medium policy
+    beside it, so that `--data.experts-dir dest` collects with it. The student starts from the best
+    snapshot of the conditioned run the teachers were fine-tuned from (fresh without one)."""
+    teachers = best_teachers(run)
+    tcfg = read_expert_config(next(iter(_task_dirs(run).values())))
+    family = mujoco_family(tcfg.env)
+    some = next(iter(teachers.values()))
+    if tcfg.init_from:
+        student = _best_snapshot(Path(tcfg.init_from), tcfg.env)
+    else:
+        student = SquashedGaussianActor(some.in_dim, some.act_dim, some.hidden)
+    torch.manual_seed(cfg.seed)
+    t0 = time.time()
+    teacher_returns = {k: task_returns(family, a, [k], cfg.eval_episodes, 777)[k] for k, a in teachers.items()}
+    history = distill(family, teachers, student, cfg, log)
+    out = Path(dest) / tcfg.env
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "family": tcfg.env,
+        "role": "expert",
+        "distilled_from": str(run),
+        "teacher_tasks": sorted(teachers),
+        "teacher_returns": teacher_returns,
+        "teacher_config": tcfg.to_json(),
+        "distill_config": dataclasses.asdict(cfg),
+        "rounds": history,
+        "eval_return": history[-1]["mean_return"],
+        "distill_seconds": time.time() - t0,
+        "teacher_training": {k: training_provenance(d, read_progress(d)) for k, d in _task_dirs(run).items()},
+        "exported_by": code_revision(),
+        "libraries": library_versions(),
+    }
+    save_actor(out / "expert.safetensors", student.eval(), json.loads(json.dumps(meta)))
+    for suffix in (".safetensors", ".json"):
+        shutil.copyfile(shipped_path(tcfg.env, "medium").with_suffix(suffix), out / f"medium{suffix}")
+    log(f"[distill] {tcfg.env}: student {history[-1]['mean_return']:.1f} against its teachers' {np.mean(list(teacher_returns.values())):.1f} on tasks {sorted(teachers)} -> {out}")
+    return out
