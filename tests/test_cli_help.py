@@ -17,7 +17,8 @@ SUBCOMMANDS = [
     ("experiment main", "--planner.lam"),
     ("bench", "--settings"),
     ("visualize", "--video"),
-    ("expert", "train|export"),
+    ("expert", "train|train-tasks|distill|export"),
+    ("expert train-tasks", "--tasks"),
     ("expert train", "--backend"),
     ("expert export", "--rerank"),
 ]
