@@ -37,8 +37,11 @@ def main() -> None:
     ap.add_argument("--experts-dir", type=Path, default=None, help="the conditioned expert to compare with (default: the shipped one)")
     ap.add_argument("--episodes", type=int, default=6, help="episodes per task for the re-scoring")
     ap.add_argument("--out", type=Path, default=None, help="write PREFIX.csv and PREFIX.md")
+    ap.add_argument("--complete-only", action="store_true", help="leave out runs that have not reached their configured steps")
     args = ap.parse_args()
     runs = sorted(p for p in args.run.glob("task_*") if (p / "progress.jsonl").exists())
+    if args.complete_only:  # runs stopped before their configured steps are left out
+        runs = [p for p in runs if read_progress(p)[-1]["step"] >= read_expert_config(p).steps]
     if not runs:
         raise SystemExit(f"no per-task runs (task_KK/progress.jsonl) under {args.run}")
     env = read_expert_config(runs[0]).env
@@ -75,7 +78,8 @@ def main() -> None:
         if sel:
             pt, cd = np.mean([r["per_task"] for r in sel]), np.mean([r["conditioned"] for r in sel])
             lines.append(f"\n{split} tasks ({len(sel)}): per-task {pt:.1f}, conditioned {cd:.1f} (paper's Oracle on the test tasks: {PAPER_ORACLE.get(env, '-')})")
-    lines.append(f"\n{args.episodes} episodes per task (seeds {RERANK_SEED} + task), deterministic actors, 200 steps.")
+    which = f"the expert exported to {args.experts_dir}" if args.experts_dir else "the shipped expert"
+    lines.append(f"\n{args.episodes} episodes per task (seeds {RERANK_SEED} + task), deterministic actors, 200 steps; conditioned = {which}.")
     text = "\n".join(lines)
     print(text)
     if args.out:
