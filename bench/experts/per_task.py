@@ -18,17 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-from metadiffuser.data.collect import rollout
 from metadiffuser.envs.shipped_experts import load_actor, load_shipped_actor
 from metadiffuser.experts.config import read_expert_config
+from metadiffuser.experts.distill import task_returns
 from metadiffuser.experts.export import RERANK_SEED, read_progress
-from metadiffuser.experts.sac import expert_policy, mujoco_family, own_task
+from metadiffuser.experts.sac import mujoco_family
 
 PAPER_ORACLE = {"hopper-param": 429.6, "walker-param": 447.2, "ant-dir": 314.4, "cheetah-vel": -32.4, "cheetah-dir": 943.4}
-
-
-def task_return(family, index: int, policy, episodes: int) -> float:
-    return float(np.mean([ep.episode_return for ep in rollout(family, own_task(family, index), policy, episodes, RERANK_SEED + index)]))
 
 
 def main() -> None:
@@ -47,7 +43,6 @@ def main() -> None:
     env = read_expert_config(runs[0]).env
     family = mujoco_family(env)
     cond_actor = load_actor(args.experts_dir / env / "expert.safetensors", env)[0] if args.experts_dir else load_shipped_actor(env, "expert")
-    conditioned = expert_policy(family, cond_actor)
     test = {t.index for t in family.test_tasks()}
     rows = []
     for run in runs:
@@ -63,8 +58,8 @@ def main() -> None:
                 "steps_trained": records[-1]["step"],
                 "best_step": best["step"],
                 "best_eval": round(best["eval_return"], 2),
-                "per_task": round(task_return(family, cfg.task, expert_policy(family, actor), args.episodes), 2),
-                "conditioned": round(task_return(family, cfg.task, conditioned, args.episodes), 2),
+                "per_task": round(task_returns(family, actor, [cfg.task], args.episodes, RERANK_SEED)[cfg.task], 2),
+                "conditioned": round(task_returns(family, cond_actor, [cfg.task], args.episodes, RERANK_SEED)[cfg.task], 2),
                 "env_steps_per_s": round(records[-1]["step"] / seconds, 1) if seconds else float("nan"),
                 "init_from": cfg.init_from or "-",
             }

@@ -29,12 +29,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metadiffuser.checkpoint import load_checkpoint
 from metadiffuser.data.collect import rollout
 from metadiffuser.envs.base import Task
 from metadiffuser.experts.config import ExpertConfig, read_expert_config
 from metadiffuser.experts.sac import TaskSamplingEnv, actor_snapshot, default_expert_config, expert_policy, make_model, mujoco_family
-from metadiffuser.experts.train_state import backend
+from metadiffuser.experts.train_state import load_learner_state
 
 
 class ScaledTasks(TaskSamplingEnv):
@@ -97,8 +96,7 @@ def main() -> None:
     own = test[args.test_task] if args.test_task is not None else None
     model = make_model(cfg, ScaledTasks(family, cfg.seed, cfg.train_shaping, args.scale, None if own is None else own.params), "cpu")
     if args.init_from:
-        tensors, meta = load_checkpoint(args.init_from / "train_state.safetensors", "sac-train-state")
-        backend(cfg.backend).load_state(model, {k: v for k, v in tensors.items() if not k.startswith("replay.")}, meta["param_groups"])
+        load_learner_state(args.init_from, model, cfg)
     nominal = Task(family.name, 0, np.zeros_like(test[0].params))
     t0 = time.time()
     for k in range(args.steps // args.every):
