@@ -376,6 +376,7 @@ def test_distillation_teaches_one_conditioned_student_each_tasks_teacher(trained
     from the conditioned run's best snapshot, moves toward each task's teacher on the states it
     visits, and lands as <env>/expert.safetensors (+ the shipped medium) that a family can use."""
     from metadiffuser.envs import get_family
+    from metadiffuser.envs.shipped_experts import WEIGHTS_DIR
     from metadiffuser.experts.distill import DistillConfig, _inputs, best_teachers, distill_run
     from metadiffuser.experts.sac import own_task
 
@@ -399,9 +400,19 @@ def test_distillation_teaches_one_conditioned_student_each_tasks_teacher(trained
     student, meta = load_actor(dest / "expert.safetensors", "hopper-param")
     assert meta["teacher_tasks"] == [3, 7] and len(meta["rounds"]) == 2 and meta["teacher_config"]["init_from"] == str(trained_sbx)
     assert gap(student) < 0.5 * gap(start)
-    assert (dest / "medium.safetensors").exists()
+    medium, mmeta = load_actor(dest / "medium.safetensors", "hopper-param")  # the student's start: the best snapshot
+    best = max(read_progress(trained_sbx), key=lambda r: (r["eval_return"], r["step"]))["step"]
+    first = load_actor(trained_sbx / "snapshots" / f"step_{best:08d}.safetensors", "hopper-param")[0]
+    assert all(torch.equal(a, b) for a, b in zip(medium.state_dict().values(), first.state_dict().values()))
+    assert mmeta["role"] == "medium" and mmeta["step"] == best < meta["step"] == 400 + 2 * 400
+    assert mmeta["expert_config"] == meta["start_config"] == json.loads((trained_sbx / "expert_config.json").read_text())
+    assert meta["eval_return"] == meta["rounds"][-1]["mean_return"] and np.isfinite(meta["random_return"])
     family.use_experts_from(tmp_path / "out")
     x = _inputs(family, np.zeros((1, family.obs_dim)), own_task(family, 3).params)
     assert np.allclose(family.expert_action(x[:, : family.obs_dim], own_task(family, 3).params), student.act(x))
     with pytest.raises(FileNotFoundError, match="train-tasks"):
         best_teachers(tmp_path / "none")
+    with pytest.raises(ValueError, match="onto itself"):  # shipping must not copy the shipped medium onto itself
+        distill_run(per_task_runs, WEIGHTS_DIR, DistillConfig(rounds=0, steps=1, medium="shipped"), log=lambda *_: None)
+    with pytest.raises(ValueError, match="medium"):
+        DistillConfig(medium="best")

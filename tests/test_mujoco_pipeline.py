@@ -109,3 +109,29 @@ def test_collect_again_finds_the_data_it_wrote(tmp_path, capsys):
     assert main(args) == 0
     assert "match the config; skipping" in capsys.readouterr().out
     assert (out / "data" / "index.json").stat().st_mtime_ns == written
+
+
+def test_data_of_other_expert_weights_are_not_taken_and_models_trained_on_them_are_kept(tmp_path, capsys):
+    """The data index records a hash of the expert weights: a newly shipped expert re-collects, and
+    where models trained on the old data sit in the run, collect refuses (their config hashes do not
+    see the family) unless --force, leaving the old data in place."""
+    experts = tmp_path / "experts"
+    write_standin_experts(experts, "ant-dir-pearl")
+    out = tmp_path / "run"
+    args = quick_args("collect", "ant-dir-pearl", out, experts) + ["--data.warm_start_episodes", "1"]
+    assert main(args) == 0
+    first = json.loads((out / "data" / "index.json").read_text())
+    torch.manual_seed(9)  # another expert, at the same path
+    family = get_family("ant-dir-pearl")
+    save_actor(shipped_path("ant-dir-pearl", "expert", experts), SquashedGaussianActor(family.obs_dim + family.feature_dim, family.act_dim, (16, 16)), {"family": "ant-dir-pearl", "role": "expert", "step": 0})
+    (out / "seed_0").mkdir()
+    (out / "seed_0" / "context.safetensors").write_bytes(b"a model trained on the old data")
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "['experts']" in err and "--force" in err
+    assert json.loads((out / "data" / "index.json").read_text()) == first
+    assert main(args + ["--force"]) == 0
+    second = json.loads((out / "data" / "index.json").read_text())
+    assert second["settings"]["family"]["experts"]["expert"] != first["settings"]["family"]["experts"]["expert"]
+    assert second["settings"]["family"]["experts"]["medium"] == first["settings"]["family"]["experts"]["medium"]

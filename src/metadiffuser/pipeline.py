@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import Config
 from metadiffuser.data.collect import collect_task, make_behaviour_policies
-from metadiffuser.data.episodes import QUALITIES
+from metadiffuser.data.episodes import QUALITIES, DatasetError
 from metadiffuser.data.storage import load_datasets, read_index, save_collection
 from metadiffuser.evaluation.agent import meta_test
 from metadiffuser.evaluation.cache import EvaluationCache, evaluation_keys
@@ -47,6 +47,8 @@ def collect(cfg: Config, run: RunDir, force: bool = False, log: Log = print, pro
     if index is not None and index.get("settings") == settings and not force:
         log(f"[collect] datasets in {run.data} match the config; skipping")
         return
+    if index is not None and not force:
+        _refuse_stale_models(run, index.get("settings", {}), settings)
     train, test = family.train_tasks(), family.test_tasks()
     t0 = time.time()
     policies, calib = make_behaviour_policies(family, train, cfg.data, seed=cfg.data.seed)
@@ -56,6 +58,20 @@ def collect(cfg: Config, run: RunDir, force: bool = False, log: Log = print, pro
     save_collection(run.data, family, datasets, settings, extra={"calibration": calib})
     by_q = {q: np.mean([d.mean_return for d in datasets if d.quality == q]) for q in QUALITIES}
     log(f"[collect] {len(datasets)} datasets in {time.time() - t0:.1f}s; mean return " + ", ".join(f"{q} {v:.2f}" for q, v in by_q.items()))
+
+
+def _refuse_stale_models(run: RunDir, stored: dict, settings: dict) -> None:
+    """Refuse to replace a run's data when only the family changed (its experts, its simulator
+    settings) and models trained on the old data are there: their config hashes do not see the
+    family, so they would be taken for models of the new data."""
+    if stored.get("data") != settings["data"] or not any(run.root.glob("seed_*/*.safetensors")):
+        return  # a data-config change retrains everything after it; without models nothing is stale
+    old, new = stored.get("family", {}), settings["family"]
+    changed = sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
+    raise DatasetError(
+        f"{run.data} was collected with other {changed} of {new.get('name')} (e.g. a newly shipped expert), and {run.root} "
+        "holds models trained on it: collect into a new run (--out), or pass --force to replace the data (then retrain)"
+    )
 
 
 def _collect_job(args):

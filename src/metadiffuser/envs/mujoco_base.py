@@ -10,6 +10,7 @@ task's model never touches another's.
 from __future__ import annotations
 
 import abc
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -169,8 +170,15 @@ class MujocoFamily(TaskFamily):
         """An earlier checkpoint of the same training, at about half the expert's return."""
         return self._act("medium", obs, params)
 
+    def expert_digests(self) -> dict[str, str]:
+        """A content hash of each expert policy the family acts with: data collected with other
+        weights (a newly shipped expert, another `experts_dir`) are never taken for these."""
+        paths = {role: shipped_path(self.name, role, self.experts_dir) for role in ROLES}
+        return {role: hashlib.sha256(p.read_bytes()).hexdigest()[:16] for role, p in paths.items() if p.exists()}
+
     def describe(self) -> dict:
-        return {**super().describe(), "gym_id": self.gym_id, "gym_kwargs": {k: v for k, v in self.gym_kwargs.items()}}
+        gym = {"gym_id": self.gym_id, "gym_kwargs": {k: v for k, v in self.gym_kwargs.items()}}
+        return {**super().describe(), **gym, "experts": self.expert_digests()}
 
 
 def log_uniform_multipliers(rng: np.random.Generator, n: int, size: int, limit: float = 3.0) -> np.ndarray:

@@ -11,6 +11,7 @@ every state labelled with its task's teacher's action; the student trains on all
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import shutil
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from metadiffuser.data.collect import rollout
-from metadiffuser.data.policies import ExpertPolicy
+from metadiffuser.data.policies import ExpertPolicy, Policy, RandomPolicy
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor, load_actor, save_actor, shipped_path
 from metadiffuser.experts.config import read_expert_config
@@ -43,6 +44,17 @@ class DistillConfig:
     lr: float = 1e-3
     eval_episodes: int = 3
     seed: int = 0
+    # The medium policy shipped beside the student: "start", the conditioned expert the student starts
+    # from (the per-task runs' starting point: Hopper-Param 205 against the student's 417, half-way from
+    # random), scored on the same tasks and seeds; "shipped", a copy of the package's medium policy.
+    medium: str = "start"
+
+    def __post_init__(self) -> None:
+        if self.medium not in MEDIUMS:
+            raise ValueError(f"unknown medium {self.medium!r}; choose from {MEDIUMS}")
+
+
+MEDIUMS = ("start", "shipped")
 
 
 def _task_dirs(run: Path) -> dict[int, Path]:
@@ -74,8 +86,9 @@ def _inputs(family: MujocoFamily, obs: np.ndarray, params: np.ndarray) -> np.nda
     return np.concatenate([obs, feats], -1).astype(np.float32)
 
 
-def task_returns(family: MujocoFamily, actor: SquashedGaussianActor, tasks: list[int], episodes: int, seed: int) -> dict[int, float]:
-    policy = expert_policy(family, actor)
+def task_returns(family: MujocoFamily, actor: SquashedGaussianActor | Policy, tasks: list[int], episodes: int, seed: int) -> dict[int, float]:
+    """The mean return of an actor (or any policy) on each of `tasks` (Task.index), seeds seed + k."""
+    policy = expert_policy(family, actor) if isinstance(actor, SquashedGaussianActor) else actor
     return {k: float(np.mean([ep.episode_return for ep in rollout(family, own_task(family, k), policy, episodes, seed + k)])) for k in tasks}
 
 
@@ -112,42 +125,77 @@ def distill(family: MujocoFamily, teachers: dict[int, SquashedGaussianActor], st
     return history
 
 
+def _mean(returns: dict[int, float]) -> float:
+    return float(np.mean(list(returns.values())))
+
+
 def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> Path:
     """Distil the per-task experts under `run` into one conditioned actor, written as `dest`/<env>/
-    expert.safetensors (+ JSON: the teachers, the rounds' returns), with the shipped medium policy
-    beside it, so that `--data.experts-dir dest` collects with it. The student starts from the best
-    snapshot of the conditioned run the teachers were fine-tuned from (fresh without one)."""
+    expert.safetensors (+ JSON: the teachers, the rounds' returns, the whole recipe's settings), with a
+    medium policy beside it (cfg.medium), so that `--data.experts-dir dest` collects with it (and
+    `dest` = the package's weights folder ships it). The student starts from the best snapshot of
+    the conditioned run the teachers were fine-tuned from (fresh without one)."""
+    dirs = _task_dirs(run)
     teachers = best_teachers(run)
-    tcfg = read_expert_config(next(iter(_task_dirs(run).values())))
+    tcfg = read_expert_config(next(iter(dirs.values())))
     family = mujoco_family(tcfg.env)
-    some = next(iter(teachers.values()))
-    if tcfg.init_from:
-        student = _best_snapshot(Path(tcfg.init_from), tcfg.env)
+    tasks = sorted(teachers)
+    some = teachers[tasks[0]]
+    start_run = Path(tcfg.init_from) if tcfg.init_from else None
+    if start_run is not None:
+        student = _best_snapshot(start_run, tcfg.env)
+    elif cfg.medium == "start":
+        raise ValueError(f"the per-task runs under {run} start from no conditioned run (init_from is empty): distill with --medium shipped")
     else:
         student = SquashedGaussianActor(some.in_dim, some.act_dim, some.hidden)
+    out = Path(dest) / tcfg.env
+    if cfg.medium == "shipped" and shipped_path(tcfg.env, "medium").resolve() == (out / "medium.safetensors").resolve():
+        raise ValueError(f"--medium shipped would copy {out / 'medium.safetensors'} onto itself: distill with --medium start to ship")
     torch.manual_seed(cfg.seed)
     t0 = time.time()
     teacher_returns = {k: task_returns(family, a, [k], cfg.eval_episodes, 777)[k] for k, a in teachers.items()}
+    random_return = _mean(task_returns(family, RandomPolicy(family.act_dim), tasks, cfg.eval_episodes, 777))
+    start_actor = copy.deepcopy(student).eval()
     history = distill(family, teachers, student, cfg, log)
-    out = Path(dest) / tcfg.env
-    out.mkdir(parents=True, exist_ok=True)
+    # env steps of the whole recipe: the conditioned run's, then every per-task run's
+    start_steps = read_progress(start_run)[-1]["step"] if start_run is not None else 0
+    steps = start_steps + sum(read_progress(d)[-1]["step"] for d in dirs.values())
     meta = {
         "family": tcfg.env,
         "role": "expert",
+        "step": steps,
+        "eval_return": history[-1]["mean_return"],
+        "random_return": random_return,
         "distilled_from": str(run),
-        "teacher_tasks": sorted(teachers),
+        "teacher_tasks": tasks,
         "teacher_returns": teacher_returns,
         "teacher_config": tcfg.to_json(),
+        "start_config": read_expert_config(start_run).to_json() if start_run is not None else None,
         "distill_config": dataclasses.asdict(cfg),
         "rounds": history,
-        "eval_return": history[-1]["mean_return"],
         "distill_seconds": time.time() - t0,
-        "teacher_training": {k: training_provenance(d, read_progress(d)) for k, d in _task_dirs(run).items()},
+        "teacher_training": {k: training_provenance(d, read_progress(d)) for k, d in dirs.items()},
         "exported_by": code_revision(),
         "libraries": library_versions(),
     }
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.medium == "start" and start_run is not None:
+        records = read_progress(start_run)
+        best = max(records, key=lambda r: (r["eval_return"], r["step"]))
+        medium = {
+            "family": tcfg.env,
+            "role": "medium",
+            "step": best["step"],
+            "eval_return": _mean(task_returns(family, start_actor, tasks, cfg.eval_episodes, 777)),
+            "random_return": random_return,
+            "expert_config": meta["start_config"],
+            "note": "the conditioned expert the distilled student started from (its best snapshot), scored on the teachers' tasks and seeds",
+            **training_provenance(start_run, [r for r in records if r["step"] <= best["step"]]),
+        }
+        save_actor(out / "medium.safetensors", start_actor, medium)
+    else:
+        for suffix in (".safetensors", ".json"):
+            shutil.copyfile(shipped_path(tcfg.env, "medium").with_suffix(suffix), out / f"medium{suffix}")
     save_actor(out / "expert.safetensors", student.eval(), json.loads(json.dumps(meta)))
-    for suffix in (".safetensors", ".json"):
-        shutil.copyfile(shipped_path(tcfg.env, "medium").with_suffix(suffix), out / f"medium{suffix}")
-    log(f"[distill] {tcfg.env}: student {history[-1]['mean_return']:.1f} against its teachers' {np.mean(list(teacher_returns.values())):.1f} on tasks {sorted(teachers)} -> {out}")
+    log(f"[distill] {tcfg.env}: student {history[-1]['mean_return']:.1f} against its teachers' {_mean(teacher_returns):.1f} on tasks {tasks} -> {out}")
     return out
