@@ -416,3 +416,20 @@ def test_distillation_teaches_one_conditioned_student_each_tasks_teacher(trained
         distill_run(per_task_runs, WEIGHTS_DIR, DistillConfig(rounds=0, steps=1, medium="shipped"), log=lambda *_: None)
     with pytest.raises(ValueError, match="medium"):
         DistillConfig(medium="best")
+
+
+def test_train_tasks_defaults_to_the_familys_per_task_recipe_from_the_default_run(tmp_path, monkeypatch):
+    """`expert train-tasks --env E` with no flags fine-tunes `expert train`'s default run
+    (runs/experts/E) with TASK_DEFAULTS over the family's DEFAULTS, into runs/experts-tasks/E."""
+    from metadiffuser.experts.command import main
+    from metadiffuser.experts.config import DEFAULTS, TASK_DEFAULTS
+    from metadiffuser.experts.sac import default_expert_config, default_task_config
+
+    cfg = default_task_config("hopper-param", "runs/experts/hopper-param")
+    assert cfg.steps == TASK_DEFAULTS["hopper-param"]["steps"] < default_expert_config("hopper-param").steps
+    assert cfg.algo == DEFAULTS["hopper-param"]["algo"] and cfg.task == -1 and cfg.init_from == "runs/experts/hopper-param"
+    assert default_task_config("cheetah-vel").identity() == default_expert_config("cheetah-vel").identity()  # no per-task recipe
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(FileNotFoundError, match="init_from runs/experts/hopper-param"):
+        main(["train-tasks", "--env", "hopper-param", "--tasks", "3", "--quiet"])
+    assert json.loads((tmp_path / "runs/experts-tasks/hopper-param/task_03/expert_config.json").read_text())["task"] == 3

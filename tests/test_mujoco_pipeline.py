@@ -123,7 +123,8 @@ def test_data_of_other_expert_weights_are_not_taken_and_models_trained_on_them_a
     first = json.loads((out / "data" / "index.json").read_text())
     torch.manual_seed(9)  # another expert, at the same path
     family = get_family("ant-dir-pearl")
-    save_actor(shipped_path("ant-dir-pearl", "expert", experts), SquashedGaussianActor(family.obs_dim + family.feature_dim, family.act_dim, (16, 16)), {"family": "ant-dir-pearl", "role": "expert", "step": 0})
+    other = SquashedGaussianActor(family.obs_dim + family.feature_dim, family.act_dim, (16, 16))
+    save_actor(shipped_path("ant-dir-pearl", "expert", experts), other, {"family": "ant-dir-pearl", "role": "expert", "step": 0})
     (out / "seed_0").mkdir()
     (out / "seed_0" / "context.safetensors").write_bytes(b"a model trained on the old data")
     capsys.readouterr()

@@ -3,6 +3,7 @@ small, and rank expert > medium > random in return."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -13,8 +14,9 @@ from metadiffuser.data.collect import rollout  # noqa: E402
 from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
 from metadiffuser.envs import MUJOCO_FAMILIES, get_family  # noqa: E402
 from metadiffuser.envs.shipped_experts import ROLES, shipped_path  # noqa: E402
-from metadiffuser.experts.config import ExpertConfig  # noqa: E402
-from metadiffuser.experts.sac import default_expert_config  # noqa: E402
+from metadiffuser.experts.config import config_identity  # noqa: E402
+from metadiffuser.experts.distill import DistillConfig  # noqa: E402
+from metadiffuser.experts.sac import default_expert_config, default_task_config  # noqa: E402
 
 SHIPPED = MUJOCO_FAMILIES  # every MuJoCo family, the PEARL variants included
 
@@ -39,9 +41,17 @@ def test_shipped_experts_are_small_and_ordered(env):
 
 @pytest.mark.parametrize("env", SHIPPED)
 def test_the_retrain_command_defaults_to_the_shipped_experts_settings(env):
-    """`metadiffuser expert train --env E` with no options trains what was shipped, far enough."""
+    """`metadiffuser expert train --env E` with no options trains what was shipped, far enough; for a
+    distilled expert, `expert train`, `expert train-tasks` and `expert distill` with no options do."""
     meta = json.loads(shipped_path(env, "expert").with_suffix(".json").read_text())
-    shipped = ExpertConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["expert_config"].items()})
     default = default_expert_config(env)
-    assert default.identity() == shipped.identity()
-    assert default.steps >= meta["step"]
+    if "distilled_from" not in meta:
+        assert default.identity() == config_identity(meta["expert_config"])
+        assert default.steps >= meta["step"]
+        return
+    start, teacher = meta["start_config"], meta["teacher_config"]
+    assert default.identity() == config_identity(start) and default.steps >= start["steps"]
+    per_task = dataclasses.replace(default_task_config(env, teacher["init_from"]), task=teacher["task"])
+    assert per_task.identity() == config_identity(teacher) and per_task.steps >= teacher["steps"]
+    assert DistillConfig() == DistillConfig(**meta["distill_config"])
+    assert meta["teacher_tasks"] == [t.index for t in get_family(env).all_tasks()], "distilled from some tasks only"

@@ -167,7 +167,8 @@ class MujocoFamily(TaskFamily):
         return self._act("expert", obs, params)
 
     def medium_action(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
-        """An earlier checkpoint of the same training, at about half the expert's return."""
+        """An earlier policy of the expert's training (a snapshot; for a distilled expert, the conditioned
+        expert it started from), at about half the expert's return."""
         return self._act("medium", obs, params)
 
     def expert_digests(self) -> dict[str, str]:

@@ -14,7 +14,7 @@ import tyro
 from metadiffuser.experts.config import ExpertConfig
 from metadiffuser.experts.distill import DistillConfig, distill_run
 from metadiffuser.experts.export import export_expert
-from metadiffuser.experts.sac import default_expert_config, mujoco_family, train_expert
+from metadiffuser.experts.sac import default_expert_config, default_task_config, mujoco_family, train_expert
 
 ACTIONS = ("train", "train-tasks", "distill", "export")
 
@@ -30,7 +30,8 @@ def main(argv: list[str]) -> int:
     action, rest = argv[0], argv[1:]
     pre = argparse.ArgumentParser(prog=f"metadiffuser expert {action}", add_help=False)
     pre.add_argument("--env", default="cheetah-vel")
-    pre.add_argument("--out", type=Path, default=None)
+    out_help = "train/export: the run (default: runs/experts/ENV); train-tasks/distill: the per-task runs' folder (default: runs/experts-tasks/ENV)"
+    pre.add_argument("--out", type=Path, default=None, help=out_help)
     dest_help = "export: weights folder (default: the package's shipped weights); distill: where <env>/expert.safetensors goes (default: runs/experts-distilled)"
     pre.add_argument("--dest", type=Path, default=None, help=dest_help)
     pre.add_argument("--quiet", action="store_true")
@@ -41,7 +42,8 @@ def main(argv: list[str]) -> int:
         print(pre.format_help())
         if action == "export":
             return 0
-    out = known.out or Path("runs") / "experts" / known.env
+    runs = Path("runs")
+    out = known.out or runs / ("experts-tasks" if action in ("train-tasks", "distill") else "experts") / known.env
     if action == "export":
         export_expert(out, known.dest, rerank=known.rerank)
         return 0
@@ -49,7 +51,8 @@ def main(argv: list[str]) -> int:
         dcfg = tyro.cli(DistillConfig, args=rest, prog="metadiffuser expert distill", config=(tyro.conf.FlagConversionOff,))
         distill_run(out, known.dest or Path("runs") / "experts-distilled", dcfg)
         return 0
-    base = default_expert_config(known.env)
+    # train-tasks: the family's per-task recipe, starting from `expert train`'s default run
+    base = default_expert_config(known.env) if action == "train" else default_task_config(known.env, str(runs / "experts" / known.env))
     cfg = tyro.cli(ExpertConfig, default=base, args=rest, prog="metadiffuser expert train", config=(tyro.conf.FlagConversionOff,))
     if action == "train":
         train_expert(cfg, out, progress=not known.quiet)

@@ -142,14 +142,29 @@ DEFAULTS: dict[str, dict] = {
     "cheetah-vel": {"steps": 400_000},
     "cheetah-dir": {"steps": 400_000, "backend": "sbx"},
     "ant-dir": {"steps": 1_000_000, "backend": "sbx"},
-    # Hopper-Param: CORRO's own recipe (alpha 0.2, one update per 2 env steps, 10k random steps first),
-    # on the family's 40 tasks: best 164.5 at 580k, against 99.7 for the old recipe (the shipped expert).
-    # CrossQ learns faster and goes higher (docs/results/experts.md#learners); it becomes the default
-    # when an expert it trained is shipped (the default retrains what was shipped).
-    "hopper-param": {"steps": 600_000, "backend": "sbx", "task_pool": "family", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
+    # Hopper-Param: a CrossQ expert conditioned on the task (best 207.9 at 120k; CORRO's SAC recipe reached
+    # 164.5 at 580k, docs/results/experts.md#learners), which starts the per-task fine-tunes (TASK_DEFAULTS)
+    # that the shipped expert is distilled from.
+    "hopper-param": {
+        "steps": 150_000,
+        "backend": "sbx",
+        "algo": "crossq",
+        "hidden": (256, 256),
+        "critic_hidden": (256, 256),
+        "lr": 1e-3,
+        "task_pool": "family",
+    },
     # Walker-Param: CORRO's recipe and budget (1.2M steps): 286.9 +- 9.9 at 540k, against 272.8 +- 50.9 before
     "walker-param": {"steps": 1_200_000, "backend": "sbx", "ent_coef": "0.2", "train_freq": 2, "learning_starts": 10_000},
     "ant-dir-pearl": {"steps": 1_000_000},
     "hopper-param-pearl": {"steps": 300_000},
     "walker-param-pearl": {"steps": 300_000},
+}
+
+# Families whose shipped expert is distilled (`metadiffuser expert distill`) from one fine-tune per task
+# of the conditioned expert (`expert train-tasks`, starting from an `expert train` run with DEFAULTS):
+# what the per-task runs change. Hopper-Param: 30k env steps per task, 0.96 of the paper's Oracle per task
+# against 0.48 for the conditioned expert (docs/results/experts.md#per-task-experts).
+TASK_DEFAULTS: dict[str, dict] = {
+    "hopper-param": {"steps": 30_000, "eval_every": 5_000, "learning_starts": 1_000},
 }

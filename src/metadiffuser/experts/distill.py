@@ -191,6 +191,7 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
             "expert_config": meta["start_config"],
             "note": "the conditioned expert the distilled student started from (its best snapshot), scored on the teachers' tasks and seeds",
             **training_provenance(start_run, [r for r in records if r["step"] <= best["step"]]),
+            "libraries": meta["libraries"],
         }
         save_actor(out / "medium.safetensors", start_actor, medium)
     else:

@@ -22,6 +22,7 @@ export the same plain torch actor, so shipped experts load without either librar
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -39,7 +40,7 @@ from metadiffuser.envs import get_family
 from metadiffuser.envs.base import Task
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor, save_actor
-from metadiffuser.experts.config import DEFAULTS, TASK_POOLS, ExpertConfig, config_identity, sac_ent_coef
+from metadiffuser.experts.config import DEFAULTS, TASK_DEFAULTS, TASK_POOLS, ExpertConfig, config_identity, sac_ent_coef
 from metadiffuser.experts.train_state import backend, load_learner_state, load_train_state, save_train_state
 from metadiffuser.experts.training_log import record_process
 from metadiffuser.resume import StopRequest
@@ -64,6 +65,12 @@ def evaluation_due(prev: int, n: int, every: int, total: int) -> bool:
 def default_expert_config(env: str) -> ExpertConfig:
     mujoco_family(env)
     return ExpertConfig(env=env, **DEFAULTS.get(env, {"steps": 300_000}))
+
+
+def default_task_config(env: str, init_from: str = "") -> ExpertConfig:
+    """The per-task fine-tune of `env`'s recipe (TASK_DEFAULTS over DEFAULTS), starting from the
+    conditioned run `init_from` (`task` is set per run by `expert train-tasks`)."""
+    return dataclasses.replace(default_expert_config(env), **TASK_DEFAULTS.get(env, {}), init_from=init_from)
 
 
 class TaskSamplingEnv(gym.Env):
