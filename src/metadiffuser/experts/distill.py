@@ -129,6 +129,24 @@ def _mean(returns: dict[int, float]) -> float:
     return float(np.mean(list(returns.values())))
 
 
+def _start_medium_meta(start_run: Path, start_return: float, expert_meta: dict) -> dict:
+    """The JSON of the medium policy that is the student's start: the conditioned run's best snapshot,
+    scored (`start_return`) on the student's tasks and seeds."""
+    records = read_progress(start_run)
+    best = max(records, key=lambda r: (r["eval_return"], r["step"]))
+    return {
+        "family": expert_meta["family"],
+        "role": "medium",
+        "step": best["step"],
+        "eval_return": start_return,
+        "random_return": expert_meta["random_return"],
+        "expert_config": expert_meta["start_config"],
+        "note": "the conditioned expert the distilled student started from (its best snapshot), scored on the teachers' tasks and seeds",
+        **training_provenance(start_run, [r for r in records if r["step"] <= best["step"]]),
+        "libraries": expert_meta["libraries"],
+    }
+
+
 def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> Path:
     """Distil the per-task experts under `run` into one conditioned actor, written as `dest`/<env>/
     expert.safetensors (+ JSON: the teachers, the rounds' returns, the whole recipe's settings), with a
@@ -180,20 +198,8 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
     }
     out.mkdir(parents=True, exist_ok=True)
     if cfg.medium == "start" and start_run is not None:
-        records = read_progress(start_run)
-        best = max(records, key=lambda r: (r["eval_return"], r["step"]))
-        medium = {
-            "family": tcfg.env,
-            "role": "medium",
-            "step": best["step"],
-            "eval_return": _mean(task_returns(family, start_actor, tasks, cfg.eval_episodes, 777)),
-            "random_return": random_return,
-            "expert_config": meta["start_config"],
-            "note": "the conditioned expert the distilled student started from (its best snapshot), scored on the teachers' tasks and seeds",
-            **training_provenance(start_run, [r for r in records if r["step"] <= best["step"]]),
-            "libraries": meta["libraries"],
-        }
-        save_actor(out / "medium.safetensors", start_actor, medium)
+        start_return = _mean(task_returns(family, start_actor, tasks, cfg.eval_episodes, 777))
+        save_actor(out / "medium.safetensors", start_actor, _start_medium_meta(start_run, start_return, meta))
     else:
         for suffix in (".safetensors", ".json"):
             shutil.copyfile(shipped_path(tcfg.env, "medium").with_suffix(suffix), out / f"medium{suffix}")
