@@ -21,7 +21,7 @@ import numpy as np
 from metadiffuser.envs.shipped_experts import load_actor, load_shipped_actor
 from metadiffuser.experts.config import read_expert_config
 from metadiffuser.experts.distill import task_returns
-from metadiffuser.experts.export import RERANK_SEED, read_progress
+from metadiffuser.experts.export import RERANK_SEED, best_record, read_progress
 from metadiffuser.experts.sac import mujoco_family
 
 PAPER_ORACLE = {"hopper-param": 429.6, "walker-param": 447.2, "ant-dir": 314.4, "cheetah-vel": -32.4, "cheetah-dir": 943.4}
@@ -48,7 +48,7 @@ def main() -> None:
     for run in runs:
         cfg = read_expert_config(run)
         records = read_progress(run)
-        best = max(records, key=lambda r: (r["eval_return"], r["step"]))
+        best = best_record(records)
         actor = load_actor(run / "snapshots" / f"step_{best['step']:08d}.safetensors", env)[0]
         seconds = records[-1]["seconds"]
         rows.append(

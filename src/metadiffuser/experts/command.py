@@ -49,7 +49,7 @@ def main(argv: list[str]) -> int:
         return 0
     if action == "distill":  # OUT: the train-tasks folder; DEST: where <env>/expert.safetensors goes
         dcfg = tyro.cli(DistillConfig, args=rest, prog="metadiffuser expert distill", config=(tyro.conf.FlagConversionOff,))
-        distill_run(out, known.dest or Path("runs") / "experts-distilled", dcfg)
+        distill_run(out, known.dest or runs / "experts-distilled", dcfg)
         return 0
     # train-tasks: the family's per-task recipe, starting from `expert train`'s default run
     base = default_expert_config(known.env) if action == "train" else default_task_config(known.env, str(runs / "experts" / known.env))

@@ -27,7 +27,7 @@ from metadiffuser.data.policies import ExpertPolicy, Policy, RandomPolicy
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor, load_actor, save_actor, shipped_path
 from metadiffuser.experts.config import read_expert_config
-from metadiffuser.experts.export import read_progress
+from metadiffuser.experts.export import best_record, read_progress
 from metadiffuser.experts.sac import expert_policy, mujoco_family, own_task
 from metadiffuser.experts.training_log import training_provenance
 from metadiffuser.provenance import code_revision, library_versions
@@ -72,7 +72,7 @@ def _task_dirs(run: Path) -> dict[int, Path]:
 
 
 def _best_snapshot(run: Path, env: str) -> SquashedGaussianActor:
-    best = max(read_progress(run), key=lambda r: (r["eval_return"], r["step"]))
+    best = best_record(read_progress(run))
     return load_actor(Path(run) / "snapshots" / f"step_{best['step']:08d}.safetensors", env)[0]
 
 
@@ -129,11 +129,10 @@ def _mean(returns: dict[int, float]) -> float:
     return float(np.mean(list(returns.values())))
 
 
-def _start_medium_meta(start_run: Path, start_return: float, expert_meta: dict) -> dict:
-    """The JSON of the medium policy that is the student's start: the conditioned run's best snapshot,
-    scored (`start_return`) on the student's tasks and seeds."""
-    records = read_progress(start_run)
-    best = max(records, key=lambda r: (r["eval_return"], r["step"]))
+def _start_medium_meta(start_run: Path, records: list[dict], start_return: float, expert_meta: dict) -> dict:
+    """The JSON of the medium policy that is the student's start: the conditioned run's best snapshot
+    (of its `records`), scored (`start_return`) on the student's tasks and seeds."""
+    best = best_record(records)
     return {
         "family": expert_meta["family"],
         "role": "medium",
@@ -176,8 +175,9 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
     start_actor = copy.deepcopy(student).eval()
     history = distill(family, teachers, student, cfg, log)
     # env steps of the whole recipe: the conditioned run's, then every per-task run's
-    start_steps = read_progress(start_run)[-1]["step"] if start_run is not None else 0
-    steps = start_steps + sum(read_progress(d)[-1]["step"] for d in dirs.values())
+    start_records = read_progress(start_run) if start_run is not None else []
+    progress = {k: read_progress(d) for k, d in dirs.items()}
+    steps = sum(records[-1]["step"] for records in [start_records, *progress.values()] if records)
     meta = {
         "family": tcfg.env,
         "role": "expert",
@@ -192,14 +192,14 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
         "distill_config": dataclasses.asdict(cfg),
         "rounds": history,
         "distill_seconds": time.time() - t0,
-        "teacher_training": {k: training_provenance(d, read_progress(d)) for k, d in dirs.items()},
+        "teacher_training": {k: training_provenance(d, progress[k]) for k, d in dirs.items()},
         "exported_by": code_revision(),
         "libraries": library_versions(),
     }
     out.mkdir(parents=True, exist_ok=True)
     if cfg.medium == "start" and start_run is not None:
         start_return = _mean(task_returns(family, start_actor, tasks, cfg.eval_episodes, 777))
-        save_actor(out / "medium.safetensors", start_actor, _start_medium_meta(start_run, start_return, meta))
+        save_actor(out / "medium.safetensors", start_actor, _start_medium_meta(start_run, start_records, start_return, meta))
     else:
         for suffix in (".safetensors", ".json"):
             shutil.copyfile(shipped_path(tcfg.env, "medium").with_suffix(suffix), out / f"medium{suffix}")

@@ -34,6 +34,15 @@ def read_progress(out: Path) -> list[dict]:
     return [recs[k] for k in sorted(recs)]
 
 
+def best_record(records: list[dict]) -> dict:
+    """The best training-time evaluation (the later one on a tie)."""
+    return max(records, key=_rank)
+
+
+def _rank(record: dict) -> tuple:
+    return record["eval_return"], record["step"]
+
+
 def choose_snapshots(records: list[dict], random_return: float, target: float = 0.5, score=None, rerank: int = 3) -> tuple[dict, dict]:
     """The expert is the best evaluated snapshot; the medium one is the earlier snapshot whose
     return is nearest `target` of the way from the random to the expert return.
@@ -43,7 +52,7 @@ def choose_snapshots(records: list[dict], random_return: float, target: float = 
     snapshots are evaluated again and the best of those re-scored returns wins."""
     if not records:
         raise ValueError("no evaluated snapshots to choose from")
-    ranked = sorted(records, key=lambda r: (r["eval_return"], r["step"]), reverse=True)
+    ranked = sorted(records, key=_rank, reverse=True)
     if score is None:
         best = ranked[0]
         best_return = best["eval_return"]
