@@ -416,6 +416,19 @@ def test_distillation_teaches_one_conditioned_student_each_tasks_teacher(trained
         distill_run(per_task_runs, WEIGHTS_DIR, DistillConfig(rounds=0, steps=1, medium="shipped"), log=lambda *_: None)
     with pytest.raises(ValueError, match="medium"):
         DistillConfig(medium="best")
+    half = distill_run(per_task_runs, tmp_path / "half", DistillConfig(rounds=0, steps=1, eval_episodes=1, medium="half"), log=lambda *_: None)
+    hmeta = json.loads((half / "medium.json").read_text())
+    snap = load_actor(trained_sbx / "snapshots" / f"step_{hmeta['step']:08d}.safetensors", "hopper-param")[0]
+    assert all(torch.equal(a, b) for a, b in zip(load_actor(half / "medium.safetensors", "hopper-param")[0].state_dict().values(), snap.state_dict().values()))
+
+
+def test_the_half_way_medium_is_the_snapshot_nearest_half_way_from_random_to_the_student():
+    from metadiffuser.experts.distill import _medium_record
+
+    recs = [{"step": s, "eval_return": r} for s, r in ((10, 10.0), (20, 120.0), (30, 190.0), (40, 320.0), (50, 300.0))]
+    assert _medium_record(recs, "half", random_return=-20.0, student_return=400.0)["step"] == 30  # goal 190
+    assert _medium_record(recs, "half", random_return=0.0, student_return=240.0)["step"] == 20  # goal 120
+    assert _medium_record(recs, "start", random_return=-20.0, student_return=400.0)["step"] == 40  # the best
 
 
 def test_train_tasks_defaults_to_the_familys_per_task_recipe_from_the_default_run(tmp_path, monkeypatch):

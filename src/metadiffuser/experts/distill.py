@@ -44,9 +44,11 @@ class DistillConfig:
     lr: float = 1e-3
     eval_episodes: int = 3
     seed: int = 0
-    # The medium policy shipped beside the student: "start", the conditioned expert the student starts
-    # from (the per-task runs' starting point: Hopper-Param 205 against the student's 417, half-way from
-    # random), scored on the same tasks and seeds; "shipped", a copy of the package's medium policy.
+    # The medium policy shipped beside the student, scored on the student's tasks and seeds: "start",
+    # the conditioned expert the student starts from (Hopper-Param 204 against the student's 406,
+    # half-way from random); "half", the conditioned run's snapshot whose training-time return is
+    # nearest half-way from random to the student's (where the start is close to its student, as on
+    # Walker-Param); "shipped", a copy of the package's medium policy.
     medium: str = "start"
 
     def __post_init__(self) -> None:
@@ -54,7 +56,7 @@ class DistillConfig:
             raise ValueError(f"unknown medium {self.medium!r}; choose from {MEDIUMS}")
 
 
-MEDIUMS = ("start", "shipped")
+MEDIUMS = ("start", "half", "shipped")
 
 
 def _task_dirs(run: Path) -> dict[int, Path]:
@@ -129,19 +131,28 @@ def _mean(returns: dict[int, float]) -> float:
     return float(np.mean(list(returns.values())))
 
 
-def _start_medium_meta(start_run: Path, records: list[dict], start_return: float, expert_meta: dict) -> dict:
-    """The JSON of the medium policy that is the student's start: the conditioned run's best snapshot
-    (of its `records`), scored (`start_return`) on the student's tasks and seeds."""
-    best = best_record(records)
+def _medium_record(records: list[dict], how: str, random_return: float, student_return: float) -> dict:
+    """The conditioned run's snapshot shipped as the medium policy (DistillConfig.medium): its best
+    ("start", the student's start), or the one nearest half-way from random to the student ("half")."""
+    if how == "start":
+        return best_record(records)
+    goal = random_return + 0.5 * (student_return - random_return)
+    return min(records, key=lambda r: (abs(r["eval_return"] - goal), r["step"]))
+
+
+def _medium_meta(start_run: Path, records: list[dict], rec: dict, medium_return: float, expert_meta: dict, how: str) -> dict:
+    """The JSON of a medium policy taken from the conditioned run (its snapshot `rec` of `records`),
+    scored (`medium_return`) on the student's tasks and seeds."""
+    which = "its best snapshot, the student's start" if how == "start" else "the snapshot nearest half-way from random to the student"
     return {
         "family": expert_meta["family"],
         "role": "medium",
-        "step": best["step"],
-        "eval_return": start_return,
+        "step": rec["step"],
+        "eval_return": medium_return,
         "random_return": expert_meta["random_return"],
         "expert_config": expert_meta["start_config"],
-        "note": "the conditioned expert the distilled student started from (its best snapshot), scored on the teachers' tasks and seeds",
-        **training_provenance(start_run, [r for r in records if r["step"] <= best["step"]]),
+        "note": f"the conditioned expert the distilled student started from ({which}), scored on the teachers' tasks and seeds",
+        **training_provenance(start_run, [r for r in records if r["step"] <= rec["step"]]),
         "libraries": expert_meta["libraries"],
     }
 
@@ -161,7 +172,7 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
     start_run = Path(tcfg.init_from) if tcfg.init_from else None
     if start_run is not None:
         student = _best_snapshot(start_run, tcfg.env)
-    elif cfg.medium == "start":
+    elif cfg.medium != "shipped":
         raise ValueError(f"the per-task runs under {run} start from no conditioned run (init_from is empty): distill with --medium shipped")
     else:
         student = SquashedGaussianActor(some.in_dim, some.act_dim, some.hidden)
@@ -197,9 +208,11 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
         "libraries": library_versions(),
     }
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.medium == "start" and start_run is not None:
-        start_return = _mean(task_returns(family, start_actor, tasks, cfg.eval_episodes, 777))
-        save_actor(out / "medium.safetensors", start_actor, _start_medium_meta(start_run, start_records, start_return, meta))
+    if cfg.medium != "shipped" and start_run is not None:
+        rec = _medium_record(start_records, cfg.medium, random_return, meta["eval_return"])
+        medium = start_actor if cfg.medium == "start" else load_actor(start_run / "snapshots" / f"step_{rec['step']:08d}.safetensors", tcfg.env)[0]
+        medium_return = _mean(task_returns(family, medium, tasks, cfg.eval_episodes, 777))
+        save_actor(out / "medium.safetensors", medium, _medium_meta(start_run, start_records, rec, medium_return, meta, cfg.medium))
     else:
         for suffix in (".safetensors", ".json"):
             shutil.copyfile(shipped_path(tcfg.env, "medium").with_suffix(suffix), out / f"medium{suffix}")
