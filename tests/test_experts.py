@@ -404,7 +404,7 @@ def test_distillation_teaches_one_conditioned_student_each_tasks_teacher(trained
     best = max(read_progress(trained_sbx), key=lambda r: (r["eval_return"], r["step"]))["step"]
     first = load_actor(trained_sbx / "snapshots" / f"step_{best:08d}.safetensors", "hopper-param")[0]
     assert all(torch.equal(a, b) for a, b in zip(medium.state_dict().values(), first.state_dict().values()))
-    assert mmeta["role"] == "medium" and mmeta["step"] == best < meta["step"] == 400 + 2 * 400
+    assert mmeta["role"] == "medium" and mmeta["step"] == best < meta["step"] == 400 + 2 * 400 and meta["start_step"] == 400
     assert mmeta["expert_config"] == meta["start_config"] == json.loads((trained_sbx / "expert_config.json").read_text())
     assert meta["eval_return"] == meta["rounds"][-1]["mean_return"] and np.isfinite(meta["random_return"])
     family.use_experts_from(tmp_path / "out")

@@ -15,7 +15,7 @@ from metadiffuser.data.policies import ExpertPolicy, RandomPolicy  # noqa: E402
 from metadiffuser.envs import MUJOCO_FAMILIES, get_family  # noqa: E402
 from metadiffuser.envs.shipped_experts import ROLES, shipped_path  # noqa: E402
 from metadiffuser.experts.config import config_identity  # noqa: E402
-from metadiffuser.experts.distill import DistillConfig  # noqa: E402
+from metadiffuser.experts.distill import DistillConfig, default_distill_config  # noqa: E402
 from metadiffuser.experts.sac import default_expert_config, default_task_config  # noqa: E402
 
 SHIPPED = MUJOCO_FAMILIES  # every MuJoCo family, the PEARL variants included
@@ -50,8 +50,9 @@ def test_the_retrain_command_defaults_to_the_shipped_experts_settings(env):
         assert default.steps >= meta["step"]
         return
     start, teacher = meta["start_config"], meta["teacher_config"]
-    assert default.identity() == config_identity(start) and default.steps >= start["steps"]
+    # the per-task runs start from the conditioned run's state, which may stop before its configured steps
+    assert default.identity() == config_identity(start) and default.steps >= meta.get("start_step", start["steps"])
     per_task = dataclasses.replace(default_task_config(env, teacher["init_from"]), task=teacher["task"])
     assert per_task.identity() == config_identity(teacher) and per_task.steps >= teacher["steps"]
-    assert DistillConfig() == DistillConfig(**meta["distill_config"])
+    assert default_distill_config(env) == DistillConfig(**meta["distill_config"])
     assert meta["teacher_tasks"] == [t.index for t in get_family(env).all_tasks()], "distilled from some tasks only"

@@ -12,7 +12,7 @@ from pathlib import Path
 import tyro
 
 from metadiffuser.experts.config import ExpertConfig
-from metadiffuser.experts.distill import DistillConfig, distill_run
+from metadiffuser.experts.distill import DistillConfig, default_distill_config, distill_run
 from metadiffuser.experts.export import export_expert
 from metadiffuser.experts.sac import default_expert_config, default_task_config, mujoco_family, train_expert
 
@@ -48,7 +48,7 @@ def main(argv: list[str]) -> int:
         export_expert(out, known.dest, rerank=known.rerank)
         return 0
     if action == "distill":  # OUT: the train-tasks folder; DEST: where <env>/expert.safetensors goes
-        dcfg = tyro.cli(DistillConfig, args=rest, prog="metadiffuser expert distill", config=(tyro.conf.FlagConversionOff,))
+        dcfg = tyro.cli(DistillConfig, default=default_distill_config(known.env), args=rest, prog="metadiffuser expert distill", config=(tyro.conf.FlagConversionOff,))
         distill_run(out, known.dest or runs / "experts-distilled", dcfg)
         return 0
     # train-tasks: the family's per-task recipe, starting from `expert train`'s default run

@@ -168,3 +168,6 @@ DEFAULTS: dict[str, dict] = {
 TASK_DEFAULTS: dict[str, dict] = {
     "hopper-param": {"steps": 30_000, "eval_every": 5_000, "learning_starts": 1_000},
 }
+
+# What `metadiffuser expert distill` changes per family (DistillConfig's fields).
+DISTILL_DEFAULTS: dict[str, dict] = {}

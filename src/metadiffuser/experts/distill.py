@@ -26,7 +26,7 @@ from metadiffuser.data.collect import rollout
 from metadiffuser.data.policies import ExpertPolicy, Policy, RandomPolicy
 from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor, load_actor, save_actor, shipped_path
-from metadiffuser.experts.config import read_expert_config
+from metadiffuser.experts.config import DISTILL_DEFAULTS, read_expert_config
 from metadiffuser.experts.export import best_record, read_progress
 from metadiffuser.experts.sac import expert_policy, mujoco_family, own_task
 from metadiffuser.experts.training_log import training_provenance
@@ -59,6 +59,11 @@ class DistillConfig:
 MEDIUMS = ("start", "half", "shipped")
 
 
+def default_distill_config(env: str) -> DistillConfig:
+    """`expert distill`'s settings for `env` (DISTILL_DEFAULTS over DistillConfig's)."""
+    return DistillConfig(**DISTILL_DEFAULTS.get(env, {}))
+
+
 def _task_dirs(run: Path) -> dict[int, Path]:
     """The per-task runs under `run` (task_KK with progress), by task index."""
     out = {}
@@ -71,6 +76,12 @@ def _task_dirs(run: Path) -> dict[int, Path]:
     if not out:
         raise FileNotFoundError(f"no per-task runs (task_KK/progress.jsonl) under {run}; train them with `metadiffuser expert train-tasks`")
     return out
+
+
+def _state_step(run: Path) -> int:
+    """The env steps of the learner state in `run` that the per-task runs start from (a run can be
+    stopped before its configured steps)."""
+    return int(json.loads((Path(run) / "train_state.json").read_text())["num_timesteps"])
 
 
 def _best_snapshot(run: Path, env: str) -> SquashedGaussianActor:
@@ -200,6 +211,7 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
         "teacher_returns": teacher_returns,
         "teacher_config": tcfg.to_json(),
         "start_config": read_expert_config(start_run).to_json() if start_run is not None else None,
+        "start_step": _state_step(start_run) if start_run is not None else None,
         "distill_config": dataclasses.asdict(cfg),
         "rounds": history,
         "distill_seconds": time.time() - t0,
