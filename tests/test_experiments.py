@@ -188,6 +188,20 @@ def test_markdown_tables_show_a_missing_paper_number_as_a_dash():
     assert text.splitlines()[-1] == "| CORRO medium | -10.760 | - |"
 
 
+def test_a_bench_table_prints_and_publishes_the_same_rows_as_csv_and_markdown(tmp_path, capsys):
+    import csv
+
+    from metadiffuser.evaluation.report import print_table
+
+    rows = [{"task": 0, "return": 321.48}, {"task": 6, "return": 307.59}]
+    print_table("| table |", rows, None, "t")  # no prefix: printed only
+    assert capsys.readouterr().out == "| table |\n" and not list(tmp_path.iterdir())
+    print_table("| table |", rows, tmp_path / "sub" / "falls", "Falls")
+    with (tmp_path / "sub" / "falls.csv").open(newline="") as f:
+        assert [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)] == rows
+    assert (tmp_path / "sub" / "falls.md").read_text() == "# Falls\n\n| table |\n"
+
+
 def test_publish_copies_the_tables_under_experiment_env_names_and_names_a_missing_table(tmp_path):
     import pytest
 

@@ -14,13 +14,13 @@ alone would be worth).
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import numpy as np
 
 from metadiffuser.data.collect import rollout
 from metadiffuser.envs.shipped_experts import load_actor, load_shipped_actor
+from metadiffuser.evaluation.report import markdown_table, print_table
 from metadiffuser.experts.export import RERANK_SEED, best_record, read_progress
 from metadiffuser.experts.sac import expert_policy, mujoco_family
 
@@ -70,21 +70,11 @@ def main() -> None:
     if not rows:
         raise SystemExit(f"no per-task runs of test tasks under {args.per_task_run}")
     cols = list(rows[0])
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-    mean = {c: float(np.mean([r[c] for r in rows])) for c in cols[1:]}
-    lines.append("| mean | " + " | ".join(f"{mean[c]:.3g}" if c in ("fell", "return_per_step") else f"{mean[c]:.1f}" for c in cols[1:]) + " |")
+    mean = {"task": "mean", **{c: float(np.mean([r[c] for r in rows])) for c in cols[1:]}}
+    lines = markdown_table([*rows, mean], cols).split("\n")
     which = f"per-task runs under {args.per_task_run}" if args.per_task_run else (f"the expert exported to {args.experts_dir}" if args.experts_dir else "the shipped expert")
     lines.append(f"\n{args.env}, {which}: {args.episodes} episodes per test task (seeds {RERANK_SEED} + task), deterministic actor, {HORIZON} steps.")
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        with args.out.with_suffix(".csv").open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=cols)
-            w.writeheader()
-            w.writerows(rows)
-        args.out.with_suffix(".md").write_text(f"# Falls and gait: {args.env}\n\n{text}\n")
+    print_table("\n".join(lines), rows, args.out, f"Falls and gait: {args.env}")
 
 
 if __name__ == "__main__":

@@ -12,13 +12,13 @@ with the means over the tasks and the paper's Oracle, and writes PREFIX.csv / PR
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 from pathlib import Path
 
 import numpy as np
 
 from metadiffuser.envs.shipped_experts import load_actor, load_shipped_actor
+from metadiffuser.evaluation.report import markdown_table, print_table
 from metadiffuser.experts.config import read_expert_config
 from metadiffuser.experts.distill import task_returns
 from metadiffuser.experts.export import RERANK_SEED, best_record, read_progress
@@ -65,9 +65,7 @@ def main() -> None:
             }
         )
         print(json.dumps(rows[-1]), flush=True)
-    cols = list(rows[0])
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
+    lines = markdown_table(rows, list(rows[0])).split("\n")
     for split in ("test", "train"):
         sel = [r for r in rows if r["split"] == split]
         if sel:
@@ -75,15 +73,7 @@ def main() -> None:
             lines.append(f"\n{split} tasks ({len(sel)}): per-task {pt:.1f}, conditioned {cd:.1f} (paper's Oracle on the test tasks: {PAPER_ORACLE.get(env, '-')})")
     which = f"the expert exported to {args.experts_dir}" if args.experts_dir else "the shipped expert"
     lines.append(f"\n{args.episodes} episodes per task (seeds {RERANK_SEED} + task), deterministic actors, 200 steps; conditioned = {which}.")
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        with args.out.with_suffix(".csv").open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=cols)
-            w.writeheader()
-            w.writerows(rows)
-        args.out.with_suffix(".md").write_text(f"# Per-task experts on {env}\n\n{text}\n")
+    print_table("\n".join(lines), rows, args.out, f"Per-task experts on {env}")
 
 
 if __name__ == "__main__":

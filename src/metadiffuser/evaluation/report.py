@@ -109,6 +109,19 @@ def csv_table(rows: list[dict], columns: list[str]) -> str:
     return buf.getvalue()
 
 
+def print_table(text: str, rows: list[dict], prefix: Path | None, title: str) -> None:
+    """A bench script's table: print `text` (its Markdown) and, with `prefix`, publish it as
+    PREFIX.csv (the rows, columns in their order) and PREFIX.md (`# title` over `text`)."""
+    print(text)
+    if prefix is None:
+        return
+    prefix = Path(prefix)
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    with prefix.with_suffix(".csv").open("w", newline="") as f:
+        f.write(csv_table(rows, list(rows[0])))
+    prefix.with_suffix(".md").write_text(f"# {title}\n\n{text}\n")
+
+
 SUMMARY_COLUMNS = ["env", "method", "warm_start", "seeds", "episodes", "mean_return", "std_return", "seed_std", "oracle_return", "fraction_of_oracle"]
 
 
