@@ -47,8 +47,8 @@ class DistillConfig:
     # The medium policy shipped beside the student, scored on the student's tasks and seeds: "start",
     # the conditioned expert the student starts from (Hopper-Param 204 against the student's 406,
     # half-way from random); "half", the conditioned run's snapshot whose training-time return is
-    # nearest half-way from random to the student's (where the start is close to its student, as on
-    # Walker-Param); "shipped", a copy of the package's medium policy.
+    # nearest half-way from random to the student's (for a start close to its student: Walker-Param's
+    # per-task runs gained 4% over theirs); "shipped", a copy of the package's medium policy.
     medium: str = "start"
 
     def __post_init__(self) -> None:
