@@ -21,7 +21,8 @@ import numpy as np
 from metadiffuser.data.collect import rollout
 from metadiffuser.envs.shipped_experts import load_actor, load_shipped_actor
 from metadiffuser.evaluation.report import markdown_table, print_table
-from metadiffuser.experts.export import RERANK_SEED, best_record, read_progress
+from metadiffuser.experts.distill import best_snapshot
+from metadiffuser.experts.export import RERANK_SEED
 from metadiffuser.experts.sac import expert_policy, mujoco_family
 
 HORIZON = 200
@@ -63,8 +64,7 @@ def main() -> None:
             run = args.per_task_run / f"task_{task.index:02d}"
             if not (run / "progress.jsonl").exists():
                 continue
-            best = best_record(read_progress(run))
-            actor = load_actor(run / "snapshots" / f"step_{best['step']:08d}.safetensors", args.env)[0]
+            actor = best_snapshot(run, args.env)
         rows.append(task_row(family, task, actor, args.episodes))
         print(rows[-1], flush=True)
     if not rows:

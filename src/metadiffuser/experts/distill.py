@@ -84,14 +84,14 @@ def _state_step(run: Path) -> int:
     return int(json.loads((Path(run) / "train_state.json").read_text())["num_timesteps"])
 
 
-def _best_snapshot(run: Path, env: str) -> SquashedGaussianActor:
+def best_snapshot(run: Path, env: str) -> SquashedGaussianActor:
     best = best_record(read_progress(run))
     return load_actor(Path(run) / "snapshots" / f"step_{best['step']:08d}.safetensors", env)[0]
 
 
 def best_teachers(run: Path) -> dict[int, SquashedGaussianActor]:
     """Each per-task run's (`run`/task_KK) best evaluated snapshot, by task index."""
-    return {k: _best_snapshot(d, read_expert_config(d).env) for k, d in _task_dirs(run).items()}
+    return {k: best_snapshot(d, read_expert_config(d).env) for k, d in _task_dirs(run).items()}
 
 
 def _inputs(family: MujocoFamily, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
@@ -182,7 +182,7 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
     some = teachers[tasks[0]]
     start_run = Path(tcfg.init_from) if tcfg.init_from else None
     if start_run is not None:
-        student = _best_snapshot(start_run, tcfg.env)
+        student = best_snapshot(start_run, tcfg.env)
     elif cfg.medium != "shipped":
         raise ValueError(f"the per-task runs under {run} start from no conditioned run (init_from is empty): distill with --medium shipped")
     else:
