@@ -242,6 +242,31 @@ def test_arm_seeds_give_the_trained_arms_fewer_seeds_than_the_base():
         plan_experiment(exp, base, Path("out"), arm_seeds=(3,))
 
 
+def test_an_experiment_without_the_base_arm_trains_only_the_base_context():
+    """--arms UDiffuser: the base run's data and context model (which the arm copies) are made, its
+    planner is neither trained nor evaluated, and the Oracle's row reads the arm's results."""
+    from pathlib import Path
+
+    from metadiffuser.experiments.definitions import get_experiment, select_arms
+    from metadiffuser.experiments.jobs import check_graph
+    from metadiffuser.experiments.runner import plan_experiment
+
+    base = with_overrides(make_config("point-robot", "quick"), {"seeds": (0, 1)})
+    out = Path("out")
+    jobs, paths = plan_experiment(select_arms(get_experiment("generative"), ("UDiffuser",)), base, out)
+    check_graph(jobs)
+    assert {(j.run.name, j.seed, j.stage) for j in jobs if j.kind == "train" and j.run.name == "base"} == {("base", 0, "pretrain"), ("base", 1, "pretrain")}
+    assert not [j for j in jobs if j.kind == "evaluate" and j.run.name == "base"]
+    assert paths["UDiffuser"].parent == out / "udiffuser"
+    jobs, paths = plan_experiment(select_arms(get_experiment("main"), ("FOCAL",)), base, out)
+    assert not [j for j in jobs if j.run.name == "base" and (j.kind == "evaluate" or j.stage == "train")]
+    assert paths["Oracle"] == paths["FOCAL"] and paths["FOCAL"].parent == out / "focal"
+    # with the base's own arm selected, the base is trained and the Oracle reads its results as before
+    jobs, paths = plan_experiment(select_arms(get_experiment("main"), ("FOCAL", "MetaDiffuser")), base, out)
+    assert ("base", 0, "train") in {(j.run.name, j.seed, j.stage) for j in jobs if j.kind == "train"}
+    assert paths["Oracle"] == paths["MetaDiffuser"] and paths["MetaDiffuser"].parent == out / "base"
+
+
 def test_select_arms_keeps_the_named_columns_and_the_oracle():
     """--arms: a column or its first word selects arms; a name that is no column is an error naming the columns."""
     from metadiffuser.experiments.definitions import get_experiment, select_arms

@@ -36,23 +36,30 @@ def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[i
     settings is a tagged evaluation of the base run; one that trains is a run of its own that
     copies the base run's datasets and context models where they match; arms with the same
     `Arm.run` share one run. `arm_seeds` (a subset of the base's seeds) are the seeds of the arms that
-    train, so the base run can have more seeds than the baselines where compute is short."""
+    train, so the base run can have more seeds than the baselines where compute is short.
+    Only the jobs some arm's results need are kept: `--arms UDiffuser` trains the base run's
+    context model (which the arm copies) but not the base's planner, and the Oracle's row then
+    reads the arm's own results (every evaluation records the Oracle's return beside its own)."""
     if arm_seeds is not None and not set(arm_seeds) <= set(base.seeds):
         raise ValueError(f"--arm-seeds {list(arm_seeds)} must be among --seeds {list(base.seeds)}")
     base_root = out / "base"
     base_jobs = run_jobs(base, base_root)
     base_tag = base_jobs[-1].tag  # the experiment's own planner / eval settings on an existing base run
     jobs: dict[str, Job] = {j.key: j for j in base_jobs}
-    paths: dict[str, Path] = {}
+    base_target = (RunDir(base_root).results(base_tag)[0], base_jobs[-1].key)
+    targets: dict[str, tuple[Path, str]] = {}  # column -> (its results file, the job that writes it)
     for arm in exp.arms:
         cfg = with_overrides(base, arm.overrides)
-        if arm.oracle or cfg.to_json() == base.to_json():  # e.g. the sweep value the preset already has
-            paths[arm.column] = RunDir(base_root).results(base_tag)[0]
+        if arm.oracle:
+            continue
+        if cfg.to_json() == base.to_json():  # e.g. the sweep value the preset already has
+            targets[arm.column] = base_target
         elif eval_only(base, cfg):
             tag = f"{arm.slug}-{base_tag}" if base_tag else arm.slug
-            for job in tagged_evaluation(cfg, base_root, tag):
+            arm_jobs = tagged_evaluation(cfg, base_root, tag)
+            for job in arm_jobs:
                 jobs.setdefault(job.key, job)
-            paths[arm.column] = RunDir(base_root).results(tag)[0]
+            targets[arm.column] = (RunDir(base_root).results(tag)[0], arm_jobs[-1].key)
         else:
             root = out / arm.run_name
             if arm_seeds is not None:
@@ -60,8 +67,26 @@ def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[i
             arm_jobs = run_jobs(cfg, root, reuse=base_root, base=(base, base_root))
             for job in arm_jobs:
                 jobs.setdefault(job.key, job)
-            paths[arm.column] = RunDir(root).results(arm_jobs[-1].tag)[0]
-    return list(jobs.values()), paths
+            targets[arm.column] = (RunDir(root).results(arm_jobs[-1].tag)[0], arm_jobs[-1].key)
+    for arm in exp.arms:
+        if arm.oracle:  # the base's results where they are made anyway, else the first arm's
+            made = [t for t in targets.values() if t == base_target] or list(targets.values())
+            targets[arm.column] = made[0] if made else base_target
+    needed = _ancestors(jobs, [key for _, key in targets.values()])
+    paths = {arm.column: targets[arm.column][0] for arm in exp.arms}
+    return [j for j in jobs.values() if j.key in needed], paths
+
+
+def _ancestors(jobs: dict[str, Job], keys: list[str]) -> set[str]:
+    """`keys` and every job they depend on, directly or not."""
+    seen: set[str] = set()
+    todo = list(keys)
+    while todo:
+        key = todo.pop()
+        if key not in seen:
+            seen.add(key)
+            todo.extend(jobs[key].deps)
+    return seen
 
 
 def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
