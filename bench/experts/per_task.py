@@ -22,7 +22,7 @@ from metadiffuser.evaluation.report import markdown_table, print_table
 from metadiffuser.experts.config import read_expert_config
 from metadiffuser.experts.distill import task_returns
 from metadiffuser.experts.export import RERANK_SEED, best_record, read_progress
-from metadiffuser.experts.sac import mujoco_family
+from metadiffuser.experts.sac import mujoco_family, snapshot_path
 
 PAPER_ORACLE = {"hopper-param": 429.6, "walker-param": 447.2, "ant-dir": 314.4, "cheetah-vel": -32.4, "cheetah-dir": 943.4}
 
@@ -49,7 +49,7 @@ def main() -> None:
         cfg = read_expert_config(run)
         records = read_progress(run)
         best = best_record(records)
-        actor = load_actor(run / "snapshots" / f"step_{best['step']:08d}.safetensors", env)[0]
+        actor = load_actor(snapshot_path(run, best["step"]), env)[0]
         seconds = records[-1]["seconds"]
         rows.append(
             {

@@ -28,7 +28,7 @@ from metadiffuser.envs.mujoco_base import MujocoFamily
 from metadiffuser.envs.shipped_experts import SquashedGaussianActor, load_actor, save_actor, shipped_path
 from metadiffuser.experts.config import DISTILL_DEFAULTS, read_expert_config
 from metadiffuser.experts.export import best_record, read_progress
-from metadiffuser.experts.sac import expert_policy, mujoco_family, own_task
+from metadiffuser.experts.sac import expert_policy, mujoco_family, own_task, snapshot_path
 from metadiffuser.experts.training_log import training_provenance
 from metadiffuser.provenance import code_revision, library_versions
 from metadiffuser.runtime import Log
@@ -86,7 +86,7 @@ def _state_step(run: Path) -> int:
 
 def best_snapshot(run: Path, env: str) -> SquashedGaussianActor:
     best = best_record(read_progress(run))
-    return load_actor(Path(run) / "snapshots" / f"step_{best['step']:08d}.safetensors", env)[0]
+    return load_actor(snapshot_path(run, best["step"]), env)[0]
 
 
 def best_teachers(run: Path) -> dict[int, SquashedGaussianActor]:
@@ -222,7 +222,7 @@ def distill_run(run: Path, dest: Path, cfg: DistillConfig, log: Log = print) -> 
     out.mkdir(parents=True, exist_ok=True)
     if cfg.medium != "shipped" and start_run is not None:
         rec = _medium_record(start_records, cfg.medium, random_return, meta["eval_return"])
-        medium = start_actor if cfg.medium == "start" else load_actor(start_run / "snapshots" / f"step_{rec['step']:08d}.safetensors", tcfg.env)[0]
+        medium = start_actor if cfg.medium == "start" else load_actor(snapshot_path(start_run, rec["step"]), tcfg.env)[0]
         medium_return = _mean(task_returns(family, medium, tasks, cfg.eval_episodes, 777))
         save_actor(out / "medium.safetensors", medium, _medium_meta(start_run, start_records, rec, medium_return, meta, cfg.medium))
     else:

@@ -12,7 +12,7 @@ import numpy as np
 from metadiffuser.data.policies import RandomPolicy
 from metadiffuser.envs.shipped_experts import WEIGHTS_DIR, load_actor, save_actor, shipped_path
 from metadiffuser.experts.config import read_expert_config
-from metadiffuser.experts.sac import evaluate_policy, expert_policy, mujoco_family
+from metadiffuser.experts.sac import evaluate_policy, expert_policy, mujoco_family, snapshot_path
 from metadiffuser.experts.training_log import training_provenance
 from metadiffuser.runtime import Log
 
@@ -78,7 +78,7 @@ def export_expert(out: Path, dest: Path | None = None, target: float = 0.5, log:
     random_return = evaluate_policy(family, RandomPolicy(family.act_dim))
 
     def score(rec: dict) -> float:  # 3x the episodes of a training-time evaluation, other seeds
-        actor, _ = load_actor(out / "snapshots" / f"step_{rec['step']:08d}.safetensors", cfg.env)
+        actor, _ = load_actor(snapshot_path(out, rec["step"]), cfg.env)
         policy = expert_policy(family, actor)
         return float(np.mean([evaluate_policy(family, policy, seed=RERANK_SEED + 1000 * i) for i in range(3)]))
 
@@ -87,7 +87,7 @@ def export_expert(out: Path, dest: Path | None = None, target: float = 0.5, log:
     summary = {"env": cfg.env, "random_return": random_return, "expert_config": cfg.to_json()}
     training = training_provenance(out, [r for r in records if r["step"] <= best["step"]])
     for role, rec in (("expert", best), ("medium", medium)):
-        actor, meta = load_actor(out / "snapshots" / f"step_{rec['step']:08d}.safetensors", cfg.env)
+        actor, meta = load_actor(snapshot_path(out, rec["step"]), cfg.env)
         path = shipped_path(cfg.env, role, dest or WEIGHTS_DIR)
         info = {"family": cfg.env, "role": role, "step": rec["step"], "eval_return": rec["eval_return"], "random_return": random_return}
         if "rescored_return" in rec:

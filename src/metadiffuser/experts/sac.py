@@ -47,6 +47,12 @@ from metadiffuser.resume import StopRequest
 from metadiffuser.runtime import Log, resolve_device, tb_writer
 
 
+def snapshot_path(run: Path, step: int) -> Path:
+    """Where a training run keeps the actor it evaluated at env step `step` (export, distil and the
+    bench scripts read them back by step)."""
+    return Path(run) / "snapshots" / f"step_{step:08d}.safetensors"
+
+
 def mujoco_family(env: str) -> MujocoFamily:
     """The family of `env`, which must have learned (SAC) experts."""
     family = get_family(env)
@@ -235,7 +241,7 @@ def train_expert(cfg: ExpertConfig, out: Path, log: Log = print, progress: bool 
             if evaluation_due(prev, n, cfg.eval_every, cfg.steps):
                 actor = actor_snapshot(self.model, family, cfg)
                 ret = evaluate_policy(family, expert_policy(family, actor), task=cfg.task)
-                save_actor(out / "snapshots" / f"step_{n:08d}.safetensors", actor, {"family": cfg.env, "step": n, "eval_return": ret})
+                save_actor(snapshot_path(out, n), actor, {"family": cfg.env, "step": n, "eval_return": ret})
                 save_train_state(state_path, self.model, cfg)
                 rec = {"step": n, "eval_return": ret, "seconds": time.time() - t0}
                 with progress_file.open("a") as f:
