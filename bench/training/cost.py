@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -64,6 +65,30 @@ def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label
     return rows
 
 
+def previous_table(prefix: Path, keep_out: set[str]) -> tuple[list[dict], list[str], str]:
+    """Rows of an earlier table (PREFIX.csv) for recipes not in `keep_out` (their runs may be gone:
+    run directories do not always survive a change of machine), their settings rows from PREFIX.md
+    (marked as carried, against that table's first recipe) and a line naming its command and code."""
+    with open(prefix.with_suffix(".csv"), newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["recipe"] not in keep_out]
+    for r in rows:
+        for col in ("seed", "step"):
+            r[col] = int(r[col])
+        for col in ("train_core_seconds", "return", "std", "oracle", "fraction_of_oracle"):
+            r[col] = float(r[col])
+    md = prefix.with_suffix(".md").read_text().splitlines() if prefix.with_suffix(".md").exists() else []
+    settings = [m.groups() for line in md if (m := re.match(r"^\| (\S+) \| (`.*`|.*'s snapshots.*|carried: .*) \| (\S+) \|$", line))]
+    first = settings[0][0] if settings else "?"
+    names = list(dict.fromkeys(r["recipe"] for r in rows))
+    cells = {n: (c if c.startswith("carried: ") else f"carried: {c} (against {first})", h) for n, c, h in settings}
+    lines = [f"| {n} | {cells.get(n, ('carried (not in the earlier table)', '-'))[0]} | {cells.get(n, ('', '-'))[1]} |" for n in names]
+    command = next((line.split("Command: ", 1)[1] for line in md if "Command: " in line), "(unknown)")
+    code = next((line for line in md if line.startswith("Code ")), "Code (unknown).")
+    earlier = [line for line in md if line.startswith("Rows of ")]  # what that table had carried itself
+    note = " ".join([f"Rows of {', '.join(names)} are carried from the earlier table ({command}; {code.rstrip('.')}).", *earlier]) if names else ""
+    return rows, lines, note
+
+
 def settings_diff(base: dict, other: dict) -> str:
     """The diffusion settings in which `other` differs from `base`, as flags."""
     changed = [f"--diffusion.{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in other.items() if base.get(k) != v]
@@ -99,6 +124,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True, help="writes OUT.csv, OUT.md, OUT.png")
     ap.add_argument("--steps", type=int, nargs="+", default=None, help="evaluate only these kept steps (default: every snapshot)")
     ap.add_argument("--cached", action="store_true", help="only the snapshots evaluated already (no new evaluation)")
+    ap.add_argument("--previous", type=Path, metavar="PREFIX", help="carry PREFIX.csv's rows of recipes not given here (e.g. the table being replaced)")
     ap.add_argument("--raw", action="append", default=[], metavar="NAME", help="also recipe NAME's raw weights beside its EMA (`--eval.weights raw`), as NAME-raw")
     argv = sys.argv[1:]
     cut = argv.index("--") if "--" in argv else len(argv)
@@ -119,6 +145,8 @@ def main() -> None:
     rows = [row for name, run in recipes for row in recipe_rows(name, run, args.seeds, args.warm_starts, args.label, extra, args.steps, args.cached)]
     raw_flags = [*extra, "--eval.weights", "raw"]
     rows += [row for name in args.raw for row in recipe_rows(f"{name}-raw", runs[name], args.seeds, args.warm_starts, f"{args.label}-raw", raw_flags, args.steps, args.cached)]
+    carried, carried_settings, carried_note = previous_table(args.previous, {r["recipe"] for r in rows}) if args.previous else ([], [], "")
+    rows += carried
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out.with_suffix(".csv"), "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
@@ -134,6 +162,7 @@ def main() -> None:
     lines += [f"| {name} | `{settings_diff(base, cfgs[name].section('diffusion'))}` | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name, _ in recipes]
     raw_note = "snapshots, planning with the raw weights (`--eval.weights raw`) in place of the EMA's"
     lines += [f"| {name}-raw | {name}'s {raw_note} | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name in args.raw]
+    lines += carried_settings + (["", carried_note] if carried_note else [])
     lines += ["", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(str(r[c]) for c in COLUMNS) + " |" for r in rows]
     lines += ["", f"Code {code_revision()}."]
