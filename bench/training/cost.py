@@ -30,6 +30,7 @@ import numpy as np
 from metadiffuser.checkpoint import atomic_write_text, read_meta
 from metadiffuser.diagnostics import evaluate_snapshot
 from metadiffuser.evaluation.report import fraction_of_oracle
+from metadiffuser.presets import make_config
 from metadiffuser.provenance import code_revision
 from metadiffuser.runs import RunDir, load_config
 
@@ -68,7 +69,7 @@ def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label
 def previous_table(prefix: Path, keep_out: set[str]) -> tuple[list[dict], list[str], str]:
     """Rows of an earlier table (PREFIX.csv) for recipes not in `keep_out` (their runs may be gone:
     run directories do not always survive a change of machine), their settings rows from PREFIX.md
-    (marked as carried, against that table's first recipe) and a line naming its command and code."""
+    (marked as carried, against that table's preset or first recipe) and a line naming its command and code."""
     with open(prefix.with_suffix(".csv"), newline="") as fh:
         rows = [r for r in csv.DictReader(fh) if r["recipe"] not in keep_out]
     for r in rows:
@@ -78,7 +79,8 @@ def previous_table(prefix: Path, keep_out: set[str]) -> tuple[list[dict], list[s
             r[col] = float(r[col])
     md = prefix.with_suffix(".md").read_text().splitlines() if prefix.with_suffix(".md").exists() else []
     settings = [m.groups() for line in md if (m := re.match(r"^\| (\S+) \| (`.*`|.*'s snapshots.*|carried: .*) \| (\S+) \|$", line))]
-    first = settings[0][0] if settings else "?"
+    header = next((m.group(1) for line in md if (m := re.match(r"^\| recipe \| settings \(against the `(\w+)` preset\)", line))), None)
+    first = f"the {header} preset" if header else settings[0][0] if settings else "?"  # older tables: against their first recipe
     names = list(dict.fromkeys(r["recipe"] for r in rows))
     cells = {n: (c if c.startswith("carried: ") else f"carried: {c} (against {first})", h) for n, c, h in settings}
     lines = [f"| {n} | {cells.get(n, ('carried (not in the earlier table)', '-'))[0]} | {cells.get(n, ('', '-'))[1]} |" for n in names]
@@ -90,9 +92,9 @@ def previous_table(prefix: Path, keep_out: set[str]) -> tuple[list[dict], list[s
 
 
 def settings_diff(base: dict, other: dict) -> str:
-    """The diffusion settings in which `other` differs from `base`, as flags."""
+    """The diffusion settings in which `other` differs from `base` (the preset), as flags."""
     changed = [f"--diffusion.{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in other.items() if base.get(k) != v]
-    return " ".join(changed) or "(the first recipe)"
+    return " ".join(changed) or "(the preset)"
 
 
 def plot(rows: list[dict], path: Path, title: str) -> None:
@@ -153,12 +155,13 @@ def main() -> None:
         w.writeheader()
         w.writerows(rows)
     cfgs = {name: load_config(run) for name, run in recipes}
-    base = cfgs[recipes[0][0]].section("diffusion")
-    env = cfgs[recipes[0][0]].env
+    first = cfgs[recipes[0][0]]
+    env, preset = first.env, first.preset
+    base = make_config(env, preset).section("diffusion")  # each recipe's flags against the preset it ran on
     lines = [f"# Return against diffusion training core-seconds: {env}", "",
              f"Seeds {', '.join(map(str, args.seeds))}; warm start {', '.join(args.warm_starts)}; evaluation flags: `{' '.join(extra) or '(the run config)'}`.",
              f"Plot: `{args.out.with_suffix('.png').name}`. Command: `python bench/training/cost.py {' '.join(argv)}`", "",
-             "| recipe | settings (against the first recipe) | config hash (diffusion) |", "|---|---|---|"]
+             f"| recipe | settings (against the `{preset}` preset) | config hash (diffusion) |", "|---|---|---|"]
     lines += [f"| {name} | `{settings_diff(base, cfgs[name].section('diffusion'))}` | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name, _ in recipes]
     raw_note = "snapshots, planning with the raw weights (`--eval.weights raw`) in place of the EMA's"
     lines += [f"| {name}-raw | {name}'s {raw_note} | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name in args.raw]
