@@ -83,7 +83,8 @@ def previous_table(prefix: Path, keep_out: set[str]) -> tuple[list[dict], list[s
     first = f"the {header} preset" if header else settings[0][0] if settings else "?"  # older tables: against their first recipe
     names = list(dict.fromkeys(r["recipe"] for r in rows))
     cells = {n: (c if c.startswith("carried: ") else f"carried: {c} (against {first})", h) for n, c, h in settings}
-    lines = [f"| {n} | {cells.get(n, ('carried (not in the earlier table)', '-'))[0]} | {cells.get(n, ('', '-'))[1]} |" for n in names]
+    missing = ("carried (not in the earlier table)", "-")
+    lines = ["| {} | {} | {} |".format(n, *cells.get(n, missing)) for n in names]
     command = next((line.split("Command: ", 1)[1] for line in md if "Command: " in line), "(unknown)")
     code = next((line for line in md if line.startswith("Code ")), "Code (unknown).")
     earlier = [line for line in md if line.startswith("Rows of ")]  # what that table had carried itself

@@ -68,10 +68,9 @@ def plan_experiment(exp: Experiment, base: Config, out: Path, arm_seeds: tuple[i
             for job in arm_jobs:
                 jobs.setdefault(job.key, job)
             targets[arm.column] = (RunDir(root).results(arm_jobs[-1].tag)[0], arm_jobs[-1].key)
-    for arm in exp.arms:
-        if arm.oracle:  # the base's results where they are made anyway, else the first arm's
-            made = [t for t in targets.values() if t == base_target] or list(targets.values())
-            targets[arm.column] = made[0] if made else base_target
+    # the Oracle's row: the base's results where they are made anyway, else the first arm's
+    oracle_target = base_target if base_target in targets.values() or not targets else next(iter(targets.values()))
+    targets.update({arm.column: oracle_target for arm in exp.arms if arm.oracle})
     needed = _ancestors(jobs, [key for _, key in targets.values()])
     paths = {arm.column: targets[arm.column][0] for arm in exp.arms}
     return [j for j in jobs.values() if j.key in needed], paths
