@@ -1,5 +1,6 @@
 """Checkpoints load safely and refuse the wrong config; configs round-trip and reject typos."""
 
+import dataclasses
 import json
 
 import pytest
@@ -36,6 +37,24 @@ def test_config_json_roundtrip_and_unknown_keys():
     with pytest.raises(ValueError, match="unknown preset"):
         make_config("point-robot", "huge")
     assert cfg.section_hash("diffusion") != make_config("point-robot", "quick").section_hash("diffusion")
+
+
+def test_the_context_hash_reads_only_its_encoders_own_fields():
+    """A learned encoder's hash ignores CORRO's and FOCAL's fields, so CORRO's default anchors could
+    change to pooled without retraining any other run; a CORRO encoder's hash sees them, and at
+    CORRO's recorded anchors (the field's neutral value) it is the hash of runs made before the field."""
+    base = make_config("point-robot", "cpu")
+
+    def ctx(**kw):
+        return dataclasses.replace(base, context=dataclasses.replace(base.context, **kw))
+
+    assert base.context.corro_anchor == "pooled"
+    assert ctx(corro_anchor="real", focal_beta=2.0).section_hash("data", "context") == base.section_hash("data", "context")
+    assert ctx(encoder="corro", corro_anchor="real").section_hash("context") != ctx(encoder="corro").section_hash("context")
+    assert "corro_anchor" not in ctx(encoder="corro", corro_anchor="real").section("context")
+    assert ctx(encoder="corro").section("context")["corro_anchor"] == "pooled"
+    assert ctx(encoder="focal", focal_beta=2.0).section_hash("context") != ctx(encoder="focal").section_hash("context")
+    assert "focal_beta" not in ctx(encoder="corro", focal_beta=2.0).section("context")
 
 
 @pytest.mark.parametrize("preset", ["quick", "cpu", "paper"])

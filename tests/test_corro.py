@@ -134,3 +134,14 @@ def test_contrastive_training_separates_reward_tasks(reward_shift_tasks, train_o
     assert same > 0.9 and other < 0.5
     with pytest.raises(ValueError, match="needs a CorroEncoder"):  # InfoNCE needs per-transition embeddings
         pretrain_context(cfg, Ragged.from_list(wins), Ragged.from_list(trans), 2, 2, rt, objective=CONTRASTIVE)
+
+
+def test_cvae_negatives_with_the_default_pooled_anchors_fail_before_training():
+    """Pooled anchors (the default) are relabelled under their own task, which CORRO's CVAE cannot
+    do: the configuration is refused when the modules are built, naming the setting that fixes it."""
+    from metadiffuser.config import ContextConfig
+
+    assert CONTRASTIVE.modules is not None
+    with pytest.raises(ValueError, match="corro-anchor real"):
+        CONTRASTIVE.modules(ContextConfig(encoder="corro", corro_relabel="cvae"), 2, 2, 4)
+    assert isinstance(CONTRASTIVE.modules(ContextConfig(encoder="corro", corro_relabel="cvae", corro_anchor="real"), 2, 2, 4)["relabel"], PooledCVAE)

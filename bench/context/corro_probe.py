@@ -11,7 +11,10 @@ The variants are CORRO's choices and ours:
   --relabel task-model  (ours) M(s, a, task) -> (r, s'), one embedding per training task;
             cvae        (CORRO's default) a conditional VAE of (r, s') given (s, a) over the
                         pooled data, sampled from its prior;
-            gt          the simulator's own (r, s') under another task (Point-Robot only).
+            gt          the simulator's own (r, s') under another task: Point-Robot's closed form, or,
+                        where the observation is the full simulator state (Hopper-, Walker-Param),
+                        each (s, a) of a pool (--gt-pool rows per task) stepped under every training
+                        task once before training (CORRO's `gt`).
   --anchor  real        (CORRO) anchor and positive are recorded transitions of the task;
             relabelled  anchor and positive are relabelled under the task too;
             pooled      anchor and positive are (s, a) of any training task relabelled under the
@@ -45,7 +48,7 @@ from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, i
 from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
 from metadiffuser.data.prepare import fit_normalizers, normalize_transitions
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.diagnostics import task_transitions
+from metadiffuser.diagnostics import task_transitions, true_next
 from metadiffuser.envs.point_robot import MAX_STEP, point_robot_reward
 from metadiffuser.runs import RunDir, family_of, load_config
 
@@ -54,12 +57,13 @@ class Relabeller:
     """(r, s') of normalised (s, a) under other training tasks (or a prior sample), normalised."""
 
     def __init__(self, kind: str, rows: torch.Tensor, task_of: torch.Tensor, family, tasks, norms, steps: int, gen: torch.Generator):
-        self.kind, self.o, self.a = kind, family.obs_dim, family.act_dim
+        self.kind, self.o, self.a, self.rows = kind, family.obs_dim, family.act_dim, rows
         self.norms, self.goals = norms, np.stack([t.params for t in tasks])
         self.model: RelabelModel | PooledCVAE | None = None
+        self.table: torch.Tensor | None = None
         if kind == "gt":
             if family.name != "point-robot":
-                raise ValueError("--relabel gt is implemented for point-robot only")
+                self.table = self._simulate(family, tasks)
             return
         model = RelabelModel(self.o, self.a, len(tasks)) if kind == "task-model" else PooledCVAE(self.o, self.a)
         lr = 1e-3 if kind == "task-model" else 3e-4
@@ -73,13 +77,25 @@ class Relabeller:
             opt.step()
         self.model, self.final_loss = model.eval(), float(loss)
 
+    def _simulate(self, family, tasks) -> torch.Tensor:
+        """[N, T, D] normalised: every pooled row's (s, a) with the (r, s') of each training task,
+        stepped from its exact state; the own task's entry must reproduce the recorded row."""
+        o, a = self.o, self.a
+        raw = np.concatenate([self.norms.obs.unnormalize(self.rows[:, :o].numpy()), self.norms.act.unnormalize(self.rows[:, o : o + a].numpy())], -1)
+        out = np.stack([true_next(family, t, raw[:, :o], raw[:, o:]) for t in tasks], 1)  # [N, T, 1 + o]
+        rows = np.concatenate([np.broadcast_to(raw[:, None], (len(raw), len(tasks), o + a)), out], -1)
+        return torch.from_numpy(normalize_transitions(rows, self.norms, o, a))
+
     def split(self, tr: torch.Tensor):
         o, a = self.o, self.a
         return tr[..., :o], tr[..., o : o + a], tr[..., o + a], tr[..., o + a + 1 :]
 
     @torch.no_grad()
-    def __call__(self, s: torch.Tensor, a: torch.Tensor, task: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        """s, a [..., dim] normalised, task [...] -> rows [..., D] normalised."""
+    def __call__(self, idx: torch.Tensor, task: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        """The rows `idx` [...] of the pool, (s, a) kept, under `task` [...] -> rows [..., D] normalised."""
+        if self.table is not None:
+            return self.table[idx, task]
+        s, a = self.rows[idx][..., : self.o], self.rows[idx][..., self.o : self.o + self.a]
         if self.kind == "gt":
             raw_s, raw_a = self.norms.obs.unnormalize(s.numpy()), self.norms.act.unnormalize(a.numpy())
             s2 = raw_s + MAX_STEP * np.clip(raw_a, -1.0, 1.0)
@@ -124,6 +140,22 @@ def _features(kind: str, flat: torch.Tensor, o: int, a: int, steps: int, gen: to
     return lambda x: torch.cat([x[..., keep], (x[..., o + a + 1 :] - base(x)) * scale], -1)
 
 
+def centered(enc: CorroEncoder, momentum: float = 0.01):
+    """The encoder's embedding with a running mean of its raw outputs taken off before the L2
+    normalisation (updated while training, frozen after): mapping every transition to one point then
+    no longer ends the loss's descent, since what is left after the mean is scaled to unit length."""
+    center = torch.zeros(enc.z_dim)
+
+    def embed(x: torch.Tensor) -> torch.Tensor:
+        f = enc.net(x)
+        if enc.training:
+            with torch.no_grad():
+                center.mul_(1 - momentum).add_(momentum * f.reshape(-1, enc.z_dim).mean(0))
+        return torch.nn.functional.normalize(f - center, dim=-1)
+
+    return embed
+
+
 def ridge(Z: np.ndarray, Y: np.ndarray, lam: float = 1e-3) -> np.ndarray:
     Zb = np.concatenate([Z, np.ones((len(Z), 1))], 1)
     return np.linalg.solve(Zb.T @ Zb + lam * np.eye(Zb.shape[1]), Zb.T @ Y)
@@ -165,7 +197,7 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
     }
 
 
-COLUMN_DEFAULTS = {"input": "transition"}  # columns added later, as the rows before them ran
+COLUMN_DEFAULTS = {"input": "transition", "center": "False"}  # columns added later, as the rows before them ran
 
 
 def _cell(column: str, value: str | None) -> str:
@@ -186,7 +218,8 @@ def markdown(path: Path) -> str:
     usual = {"temperature": 0.1, "negatives": 16, "lr": 3e-4, "hidden": 128, "z_dim": 64}  # the defaults at our run settings
     for r in rows:
         r = {**COLUMN_DEFAULTS, **{k: v for k, v in r.items() if v}}
-        r["other"] = ", ".join(f"{k} {r[k]}" for k, v in usual.items() if r.get(k) and float(r[k]) != v) or "-"
+        other = [f"{k} {r[k]}" for k, v in usual.items() if r.get(k) and float(r[k]) != v] + (["centered"] if r["center"] == "True" else [])
+        r["other"] = ", ".join(other) or "-"
         cells = [r.get(c, "") for c in cols]
         out.append("| " + " | ".join(_cell(c, v) for c, v in zip(cols, cells)) + " |")
     return "\n".join(out)
@@ -210,6 +243,8 @@ def main() -> None:
     ap.add_argument("--hidden", type=int, default=None, help="encoder width (default: the run's context.enc_hidden)")
     ap.add_argument("--z-dim", type=int, default=None, help="embedding size (default: the run's context.z_dim)")
     ap.add_argument("--input", choices=("transition", "delta", "residual", "residual-only"), default="transition", help="what the encoder embeds of a transition")
+    ap.add_argument("--gt-pool", type=int, default=300, help="--relabel gt on a simulator: rows per training task, each stepped under every task")
+    ap.add_argument("--center", action="store_true", help="take a running mean off the embeddings before the L2 normalisation ")
     ap.add_argument("--probe-rows", type=int, default=2000, help="transitions per task the probe averages")
     ap.add_argument("--probe-window", type=int, default=8, help="transitions per window of the window probe")
     ap.add_argument("--seed", type=int, default=0)
@@ -238,13 +273,18 @@ def main() -> None:
     def norm(rows: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(normalize_transitions(rows, norms, o, a))
 
+    if args.relabel == "gt" and family.name != "point-robot":  # a pool small enough to step under every task
+        raw = [r[rng.choice(len(r), min(len(r), args.gt_pool), replace=False)] for r in raw]
     rows = [norm(r) for r in raw]
     sizes = torch.tensor([len(r) for r in rows])
     flat, task_of = torch.cat(rows), torch.repeat_interleave(torch.arange(len(rows)), sizes)
     offsets = torch.cumsum(sizes, 0) - sizes
 
+    def sample_index(tasks: torch.Tensor) -> torch.Tensor:
+        return offsets[tasks] + (torch.rand(tasks.shape, generator=gen) * sizes[tasks]).long()
+
     def sample(tasks: torch.Tensor) -> torch.Tensor:
-        return flat[offsets[tasks] + (torch.rand(tasks.shape, generator=gen) * sizes[tasks]).long()]
+        return flat[sample_index(tasks)]
 
     c = cfg.context
     hidden, z_dim = args.hidden or c.enc_hidden, args.z_dim or c.z_dim
@@ -255,7 +295,7 @@ def main() -> None:
     if args.method == "corro":
         relabel = Relabeller(args.relabel, flat, task_of, family, train, norms, args.relabel_steps if args.relabel != "gt" else 0, gen)
         enc: torch.nn.Module = CorroEncoder(d_in, 1, z_dim, hidden)
-        raw_embed = enc.embed
+        raw_embed = centered(enc) if args.center else enc.embed
     else:
         enc = FocalEncoder(d_in, 1, z_dim, hidden)
         raw_embed = enc.net
@@ -263,6 +303,9 @@ def main() -> None:
     def embed(x: torch.Tensor) -> torch.Tensor:
         return raw_embed(features(x))
 
+    if relabel is not None and relabel.table is not None:
+        own = relabel.table[torch.arange(len(flat)), task_of]
+        print(f"simulated {len(flat)} rows x {T} tasks; the own task reproduces the recorded rows to {(own - flat).abs().max().item():.2g} (normalised)")
     relabel_seconds = time.time() - t0
     opt = torch.optim.Adam(enc.parameters(), lr=args.lr)
     loss = torch.zeros(())
@@ -277,13 +320,10 @@ def main() -> None:
             m = args.set_size
             tm = tasks[:, None].expand(-1, m)
             src = torch.randint(0, T, tm.shape, generator=gen) if args.anchor == "pooled" else tm
-            q, k = sample(src), sample(src)  # [B, m, D]
-            if args.anchor != "real":
-                q = relabel(q[..., :o], q[..., o : o + a], tm, gen)
-                k = relabel(k[..., :o], k[..., o : o + a], tm, gen)
+            qi, ki = sample_index(src), sample_index(src)  # [B, m]
+            q, k = (relabel(qi, tm, gen), relabel(ki, tm, gen)) if args.anchor != "real" else (flat[qi], flat[ki])
             others = (tasks[:, None] + torch.randint(1, T, (B, n), generator=gen)) % T
-            s0, a0 = q[:, None, :, :o].expand(-1, n, -1, -1), q[:, None, :, o : o + a].expand(-1, n, -1, -1)
-            neg = relabel(s0, a0, others[..., None].expand(-1, -1, m), gen)  # [B, n, m, D]: each anchor set under another task
+            neg = relabel(qi[:, None].expand(-1, n, -1), others[..., None].expand(-1, -1, m), gen)  # [B, n, m, D]: each anchor set under another task
 
             def pooled(x: torch.Tensor) -> torch.Tensor:
                 return torch.nn.functional.normalize(embed(x).mean(-2), dim=-1)
@@ -295,9 +335,10 @@ def main() -> None:
     enc.eval()
     if relabel is not None:  # how far the negatives' (r, s') lie from the anchor's own (0: copies of it)
         tasks = torch.randint(0, T, (256,), generator=gen)
-        q = sample(tasks)
+        qi = sample_index(tasks)
+        q = flat[qi]
         others = (tasks[:, None] + torch.randint(1, T, (256, n), generator=gen)) % T
-        neg = relabel(q[:, None, :o].expand(-1, n, -1), q[:, None, o : o + a].expand(-1, n, -1), others, gen)
+        neg = relabel(qi[:, None].expand(-1, n), others, gen)
         r_gap = (neg[..., o + a] - q[:, None, o + a]).abs().mean().item()
         s_gap = (neg[..., o + a + 1 :] - q[:, None, o + a + 1 :]).norm(dim=-1).mean().item()
         print(f"negatives from the anchor's own (normalised units): |r - r_anchor| {r_gap:.4f}, ||s' - s'_anchor|| {s_gap:.4f}")
@@ -310,7 +351,7 @@ def main() -> None:
 
     Y, Yt = np.stack([t.params for t in train]), np.stack([t.params for t in test])
     res = probe(embed, probe_rows(train, "expert"), probe_rows(test, "expert"), Y, Yt, args.probe_window, rng)
-    res.update(final_loss=float(loss), seconds=time.time() - t0, relabel_seconds=relabel_seconds)
+    res.update(final_loss=float(loss.detach()), seconds=time.time() - t0, relabel_seconds=relabel_seconds)
     chance = math.log(n + 1) if relabel is not None else float("nan")
     settings = {
         "env": family.name,
@@ -326,6 +367,7 @@ def main() -> None:
         "lr": args.lr,
         "hidden": hidden,
         "z_dim": z_dim,
+        "center": args.center,
         "seed": args.seed,
     }
     print(" ".join(f"{k}={v}" for k, v in settings.items()))

@@ -13,7 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from metadiffuser.config_compat import LATE_FIELDS, without_neutral
+from metadiffuser.config_compat import LATE_FIELDS, context_identity, without_neutral
 
 PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
@@ -57,9 +57,11 @@ class ContextConfig:
     # tasks; cvae, CORRO's own default, a conditional VAE of (r, s') given (s, a) over the pooled data of
     # all tasks, sampled from its prior (one latent per set). Either learns beside the encoder.
     corro_relabel: Literal["task-model", "cvae"] = "task-model"
-    # real: anchor and positive are the task's recorded transitions (CORRO); pooled: another task's
-    # (s, a) relabelled under the task (task-model only), so the reward's level cannot tell them apart
-    corro_anchor: Literal["real", "pooled"] = "real"
+    # real: anchor and positive are the task's recorded transitions (CORRO); pooled (the default): another
+    # task's (s, a) relabelled under the task (task-model only), so the reward's level cannot tell them
+    # apart. With real anchors each task's own expert earns the high rewards and the encoder learns
+    # "the high reward is the real one" instead of the task (docs/results/baselines.md#corro).
+    corro_anchor: Literal["real", "pooled"] = "pooled"
     corro_set_size: int = 1  # transitions per anchor / positive / negative, embeddings averaged (CORRO: 1)
     # the return model J(x, z) the dual guide climbs and candidates are ranked by: mlp, sum_t R(s_t, a_t, z)
     # (R as trained in eq. 1); unet, the appendix's U-Net down-sampling half over the whole plan window,
@@ -214,8 +216,10 @@ class Config:
         return dataclasses.asdict(self)
 
     def section(self, name: str) -> dict:
-        """One section as a dict, without late-added fields that sit at their neutral value."""
-        return without_neutral(dataclasses.asdict(getattr(self, name)), LATE_FIELDS.get(name, {}))
+        """One section as a dict, without late-added fields that sit at their neutral value (and, for
+        the context, the fields of encoders it does not use)."""
+        d = dataclasses.asdict(getattr(self, name))
+        return context_identity(d) if name == "context" else without_neutral(d, LATE_FIELDS.get(name, {}))
 
     def section_hash(self, *names: str) -> str:
         """Hash of the named sections plus the env: a checkpoint records what it was trained with."""

@@ -27,6 +27,18 @@ LATE_FIELDS: dict[str, dict] = {
 EVAL_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"lower_order_final": False}, "eval": {"weights": "ema"}}
 
 
+# Context fields that only one encoder reads (by name prefix): a run on another encoder leaves them out
+# of its hash, so their defaults can change (CORRO's anchors) without retraining every other run.
+ENCODER_FIELDS: dict[str, str] = {"corro": "corro_", "focal": "focal_"}
+
+
+def context_identity(context: dict) -> dict:
+    """A context section (as a dict) as checkpoint hashes see it: the late fields at their neutral
+    value and the other encoders' own fields left out."""
+    others = tuple(prefix for enc, prefix in ENCODER_FIELDS.items() if context.get("encoder") != enc)
+    return {k: v for k, v in without_neutral(context, LATE_FIELDS["context"]).items() if not k.startswith(others)}
+
+
 def without_neutral(d: dict, neutral: dict) -> dict:
     """`d` without the fields that sit at their neutral value (LATE_FIELDS, EVAL_ADDED_FIELDS)."""
     return {k: v for k, v in d.items() if not (k in neutral and v == neutral[k])}

@@ -69,6 +69,10 @@ def _corro_modules(cfg: ContextConfig, obs_dim: int, act_dim: int, n_tasks: int)
     if 2 * cfg.corro_set_size > cfg.targets_per_task:
         need = 2 * cfg.corro_set_size
         raise ValueError(f"context.corro_set_size {cfg.corro_set_size} needs context.targets_per_task >= {need} (anchor and positive sets), got {cfg.targets_per_task}")
+    if cfg.corro_anchor == "pooled" and cfg.corro_relabel == "cvae":
+        raise ValueError(
+            "context.corro_relabel cvae samples (r, s') of no task, so it cannot relabel pooled anchors under theirs: add --context.corro-anchor real (CORRO's own pairing)"
+        )
     relabel = RelabelModel(obs_dim, act_dim, n_tasks, cfg.model_hidden) if cfg.corro_relabel == "task-model" else PooledCVAE(obs_dim, act_dim)
     return {"relabel": relabel}
 
