@@ -244,7 +244,7 @@ def main() -> None:
     ap.add_argument("--z-dim", type=int, default=None, help="embedding size (default: the run's context.z_dim)")
     ap.add_argument("--input", choices=("transition", "delta", "residual", "residual-only"), default="transition", help="what the encoder embeds of a transition")
     ap.add_argument("--gt-pool", type=int, default=300, help="--relabel gt on a simulator: rows per training task, each stepped under every task")
-    ap.add_argument("--center", action="store_true", help="take a running mean off the embeddings before the L2 normalisation ")
+    ap.add_argument("--center", action="store_true", help="take a running mean off the embeddings before the L2 normalisation")
     ap.add_argument("--probe-rows", type=int, default=2000, help="transitions per task the probe averages")
     ap.add_argument("--probe-window", type=int, default=8, help="transitions per window of the window probe")
     ap.add_argument("--seed", type=int, default=0)
