@@ -48,6 +48,10 @@ def test_negatives_share_the_anchors_state_action():
     assert neg.shape == (4, 5, 7)
     assert torch.equal(neg[..., :4], tr[:, :1, :4].expand(-1, 5, -1))  # same (s, a) as the anchor
     assert out["nce"] > 0 and out["relabel"] > 0
+    corro_losses(enc, rel, torch.tensor([0, 1, 2, 0]), tr, 3, 5, 0.1, torch.Generator().manual_seed(0), negatives_of="positive")
+    assert torch.equal(captured["neg"][..., :4], tr[:, 1:2, :4].expand(-1, 5, -1))  # the positive's (s, a)
+    with pytest.raises(ValueError, match="negatives_of 'both'"):
+        corro_losses(enc, rel, torch.tensor([0, 1, 2, 0]), tr, 3, 5, 0.1, torch.Generator(), negatives_of="both")
 
 
 def _spy_embed(enc: CorroEncoder) -> list[torch.Tensor]:

@@ -187,6 +187,11 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
 
     Zw, Yw = windows(E, Y)
     Ztw, Ytw = windows(Et, Yt)
+    # which training task a window comes from: nearest task mean (cosine), the means from the other
+    # half of each task's rows (a measure that needs no linear map from z to the parameters)
+    halves = [(e[: len(e) // 2], e[len(e) // 2 :]) for e in E]
+    centres = torch.nn.functional.normalize(torch.stack([h[0].mean(0) for h in halves]), dim=-1)
+    hits = [(torch.nn.functional.normalize(h[1][rng.choice(len(h[1]), (50, window))].mean(1), dim=-1) @ centres.T).argmax(-1) == i for i, h in enumerate(halves)]
     return {
         "loo_error": float(np.mean(loo)) if loo else float("nan"),
         "guess_error": float(np.mean(guess)) if guess else float("nan"),
@@ -194,16 +199,18 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
         "window_error": float(np.linalg.norm(predict(ridge(Zw, Yw), Ztw) - Ytw, axis=1).mean()),
         "window_guess": float(np.linalg.norm(Y.mean(0) - Ytw, axis=1).mean()),
         "spread_ratio": float(np.linalg.norm(Z - Z.mean(0), axis=1).mean()) / max(within, 1e-12),
+        "window_task_acc": float(torch.cat(hits).float().mean()),
+        "window_task_chance": 1.0 / len(E),
     }
 
 
-COLUMN_DEFAULTS = {"input": "transition", "center": "False"}  # columns added later, as the rows before them ran
+COLUMN_DEFAULTS = {"input": "transition", "center": "False", "negatives_of": "anchor"}  # columns added later, as the rows before them ran
 
 
 def _cell(column: str, value: str | None) -> str:
     if not value or value == "nan":
         return "-"
-    if column.endswith(("error", "guess", "ratio", "loss")):
+    if column.endswith(("error", "guess", "ratio", "loss", "acc")):
         return f"{float(value):.3f}"
     return f"{float(value):.0f}" if column == "seconds" else value
 
@@ -213,12 +220,13 @@ def markdown(path: Path) -> str:
     with path.open() as f:
         rows = list(csv.DictReader(f))
     cols = ["env", "method", "relabel", "anchor", "set_size", "input", "qualities", "steps", "other", "seed"]
-    cols += ["loo_error", "guess_error", "test_error", "window_error", "window_guess", "spread_ratio", "final_loss", "seconds"]
+    cols += ["loo_error", "guess_error", "test_error", "window_error", "window_guess", "spread_ratio", "window_task_acc", "final_loss", "seconds"]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     usual = {"temperature": 0.1, "negatives": 16, "lr": 3e-4, "hidden": 128, "z_dim": 64}  # the defaults at our run settings
     for r in rows:
         r = {**COLUMN_DEFAULTS, **{k: v for k, v in r.items() if v}}
         other = [f"{k} {r[k]}" for k, v in usual.items() if r.get(k) and float(r[k]) != v] + (["centered"] if r["center"] == "True" else [])
+        other += ["negatives of the positive"] if r["negatives_of"] == "positive" else []
         r["other"] = ", ".join(other) or "-"
         cells = [r.get(c, "") for c in cols]
         out.append("| " + " | ".join(_cell(c, v) for c, v in zip(cols, cells)) + " |")
@@ -244,6 +252,7 @@ def main() -> None:
     ap.add_argument("--z-dim", type=int, default=None, help="embedding size (default: the run's context.z_dim)")
     ap.add_argument("--input", choices=("transition", "delta", "residual", "residual-only"), default="transition", help="what the encoder embeds of a transition")
     ap.add_argument("--gt-pool", type=int, default=300, help="--relabel gt on a simulator: rows per training task, each stepped under every task")
+    ap.add_argument("--negatives-of", choices=("anchor", "positive"), default="anchor", help="whose (s, a) the negatives relabel (CORRO: the anchor's)")
     ap.add_argument("--center", action="store_true", help="take a running mean off the embeddings before the L2 normalisation")
     ap.add_argument("--probe-rows", type=int, default=2000, help="transitions per task the probe averages")
     ap.add_argument("--probe-window", type=int, default=8, help="transitions per window of the window probe")
@@ -323,7 +332,8 @@ def main() -> None:
             qi, ki = sample_index(src), sample_index(src)  # [B, m]
             q, k = (relabel(qi, tm, gen), relabel(ki, tm, gen)) if args.anchor != "real" else (flat[qi], flat[ki])
             others = (tasks[:, None] + torch.randint(1, T, (B, n), generator=gen)) % T
-            neg = relabel(qi[:, None].expand(-1, n, -1), others[..., None].expand(-1, -1, m), gen)  # [B, n, m, D]: each anchor set under another task
+            base = ki if args.negatives_of == "positive" else qi
+            neg = relabel(base[:, None].expand(-1, n, -1), others[..., None].expand(-1, -1, m), gen)  # [B, n, m, D]: that set under other tasks
 
             def pooled(x: torch.Tensor) -> torch.Tensor:
                 return torch.nn.functional.normalize(embed(x).mean(-2), dim=-1)
@@ -368,13 +378,16 @@ def main() -> None:
         "hidden": hidden,
         "z_dim": z_dim,
         "center": args.center,
+        "negatives_of": args.negatives_of,
         "seed": args.seed,
     }
     print(" ".join(f"{k}={v}" for k, v in settings.items()))
     print(
         f"probe error (leave one task out) {res['loo_error']:.4f} (guessing the mean: {res['guess_error']:.4f}); test tasks {res['test_error']:.4f}; "
         f"test windows of {args.probe_window} {res['window_error']:.4f} (guessing: {res['window_guess']:.4f}); "
-        f"task-mean spread / within-task spread {res['spread_ratio']:.3f}; final loss {res['final_loss']:.4f} (chance {chance:.4f}); {res['seconds']:.0f} s"
+        f"task-mean spread / within-task spread {res['spread_ratio']:.3f}; "
+        f"training task of a window of {args.probe_window} by the nearest task mean {res['window_task_acc']:.3f} (chance {res['window_task_chance']:.3f}); "
+        f"final loss {res['final_loss']:.4f} (chance {chance:.4f}); {res['seconds']:.0f} s"
     )
     if args.csv:
         append_row(args.csv, {**settings, **{k: round(v, 5) for k, v in res.items()}})

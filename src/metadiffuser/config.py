@@ -63,6 +63,10 @@ class ContextConfig:
     # "the high reward is the real one" instead of the task (docs/results/baselines.md#corro).
     corro_anchor: Literal["real", "pooled"] = "pooled"
     corro_set_size: int = 1  # transitions per anchor / positive / negative, embeddings averaged (CORRO: 1)
+    # encoder = corro: whose (s, a) the negatives relabel. anchor (CORRO): the encoder can rank them by
+    # (s, a) alone, and on dynamics-varying families it maps every transition to one point instead;
+    # positive: every candidate shares the positive's (s, a), so only (r, s') tells them apart
+    corro_negatives_of: Literal["anchor", "positive"] = "anchor"
     # the return model J(x, z) the dual guide climbs and candidates are ranked by: mlp, sum_t R(s_t, a_t, z)
     # (R as trained in eq. 1); unet, the appendix's U-Net down-sampling half over the whole plan window,
     # fit to window returns on the z bank (trained with the plan generator, stored in its checkpoint)

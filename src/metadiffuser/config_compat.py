@@ -15,6 +15,7 @@ LATE_FIELDS: dict[str, dict] = {
     "context": {
         "encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1,
         "reward_arch": "mlp", "hidden_obs": (), "corro_relabel": "task-model", "corro_anchor": "real", "corro_set_size": 1,
+        "corro_negatives_of": "anchor",
     },
     "diffusion": {
         "generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1,

@@ -85,13 +85,16 @@ def corro_losses(
     generator: torch.Generator,
     anchor: str = "real",
     set_size: int = 1,
+    negatives_of: str = "anchor",
 ) -> dict[str, torch.Tensor]:
     """tr [B, M >= 2 set_size, D] normalised transitions of task tasks[b]. The anchor is the first
     `set_size` of them, the positive the next `set_size` (CORRO: one each; with more, their
     embeddings are averaged, as a context's are). The negatives are the anchor's (s, a) with the
     (r, s') the relabeller gives under other tasks (or a prior sample, one per set). With
     anchor = "pooled" the anchor's and positive's (s, a) are another batch row's, relabelled under
-    the row's task: the reward's level then cannot tell the anchor from its negatives. The
+    the row's task: the reward's level then cannot tell the anchor from its negatives. With
+    negatives_of = "positive" the negatives relabel the positive's (s, a) instead, so the positive and
+    its negatives differ in (r, s') alone and nothing is won by ignoring the task. The
     relabeller learns from all M; what it makes is detached, so the contrastive loss never trains
     it to make negatives easy."""
     m = set_size
@@ -112,8 +115,11 @@ def corro_losses(
             q, k = (_relabelled(relabel, x[src], tasks[:, None].expand(-1, m)) for x in (q, k))
     elif anchor != "real":
         raise ValueError(f"unknown CORRO anchor {anchor!r}; choose real or pooled")
+    if negatives_of not in ("anchor", "positive"):
+        raise ValueError(f"unknown CORRO negatives_of {negatives_of!r}; choose anchor or positive")
+    base = k if negatives_of == "positive" else q
     others = other_tasks(tasks, n_tasks, n_negatives, generator)
-    s0, a0 = q[:, None, :, :o].expand(-1, n_negatives, -1, -1), q[:, None, :, o : o + a_dim].expand(-1, n_negatives, -1, -1)
+    s0, a0 = base[:, None, :, :o].expand(-1, n_negatives, -1, -1), base[:, None, :, o : o + a_dim].expand(-1, n_negatives, -1, -1)
     with torch.no_grad():
         if isinstance(relabel, RelabelModel):
             r_neg, s2_neg = relabel(s0, a0, others[..., None].expand(-1, -1, m))

@@ -47,7 +47,7 @@ def _joint(b: Batch) -> dict[str, torch.Tensor]:
 def _contrastive(b: Batch) -> dict[str, torch.Tensor]:
     c = b.cfg
     losses = b.model.losses_from_z(b.model.encode(b.w).detach(), b.s, b.a, b.r, b.s2)
-    nce_settings = (c.corro_negatives, c.corro_temperature, b.generator, c.corro_anchor, c.corro_set_size)
+    nce_settings = (c.corro_negatives, c.corro_temperature, b.generator, c.corro_anchor, c.corro_set_size, c.corro_negatives_of)
     encoder, relabel = b.model.encoder, b.modules["relabel"]
     assert isinstance(encoder, CorroEncoder) and isinstance(relabel, RelabelModel | PooledCVAE)  # pretrain_context checked both
     extra = corro_losses(encoder, relabel, b.tasks.to(b.w.device), b.tr, b.n_tasks, *nce_settings)
