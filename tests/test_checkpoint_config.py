@@ -48,7 +48,7 @@ def test_the_context_hash_reads_only_its_encoders_own_fields():
     def ctx(**kw):
         return dataclasses.replace(base, context=dataclasses.replace(base.context, **kw))
 
-    assert base.context.corro_anchor == "pooled"
+    assert base.context.corro_anchor == "pooled" and base.context.corro_negatives_of == "positive"
     assert ctx(corro_anchor="real", focal_beta=2.0).section_hash("data", "context") == base.section_hash("data", "context")
     assert ctx(encoder="corro", corro_anchor="real").section_hash("context") != ctx(encoder="corro").section_hash("context")
     assert "corro_anchor" not in ctx(encoder="corro", corro_anchor="real").section("context")

@@ -65,8 +65,9 @@ class ContextConfig:
     corro_set_size: int = 1  # transitions per anchor / positive / negative, embeddings averaged (CORRO: 1)
     # encoder = corro: whose (s, a) the negatives relabel. anchor (CORRO): the encoder can rank them by
     # (s, a) alone, and on dynamics-varying families it maps every transition to one point instead;
-    # positive: every candidate shares the positive's (s, a), so only (r, s') tells them apart
-    corro_negatives_of: Literal["anchor", "positive"] = "anchor"
+    # positive (the default): every candidate shares the positive's (s, a), so only (r, s') tells them
+    # apart (the probe: Point-Robot 0.134 -> 0.016, FOCAL 0.011; docs/results/baselines.md#corro)
+    corro_negatives_of: Literal["anchor", "positive"] = "positive"
     # the return model J(x, z) the dual guide climbs and candidates are ranked by: mlp, sum_t R(s_t, a_t, z)
     # (R as trained in eq. 1); unet, the appendix's U-Net down-sampling half over the whole plan window,
     # fit to window returns on the z bank (trained with the plan generator, stored in its checkpoint)
