@@ -24,6 +24,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from metadiffuser.data.prepare import normalize_transitions
 from metadiffuser.data.storage import load_datasets
@@ -35,8 +36,6 @@ from metadiffuser.methods.registry import open_run
 def classify(rows: np.ndarray, steps: int, seed: int, report: int = 5000) -> list[tuple[int, float]]:
     """rows [N, T, D]: anchor n's (s, a) with task t's (r, s'). Trains a classifier of t on the rows
     of nine tenths of the anchors; returns (step, held-out accuracy) every `report` steps."""
-    import torch
-
     torch.manual_seed(seed)
     x = torch.from_numpy(np.ascontiguousarray(rows, dtype=np.float32))
     n, t, d = x.shape
