@@ -57,6 +57,23 @@ def test_the_context_hash_reads_only_its_encoders_own_fields():
     assert "focal_beta" not in ctx(encoder="corro", focal_beta=2.0).section("context")
 
 
+def test_a_config_json_written_before_a_field_reads_it_at_its_neutral_value():
+    """A CORRO run's config.json from before `corro_anchor` / `corro_negatives_of` existed was trained
+    with recorded anchors and the anchor's negatives: it must read back as that (not as today's
+    defaults), so its checkpoints match and `evaluate --out RUN` works on it."""
+    base = make_config("ant-dir", "cpu")
+    old = dataclasses.replace(base, agent="corro", context=dataclasses.replace(base.context, encoder="corro", corro_anchor="real", corro_negatives_of="anchor"))
+    d = json.loads(json.dumps(old.to_json()))
+    del d["context"]["corro_anchor"], d["context"]["corro_negatives_of"], d["eval"]["weights"]
+    back = config_from_json(d)
+    assert (back.context.corro_anchor, back.context.corro_negatives_of) == ("real", "anchor")
+    assert back == old  # eval.weights' neutral value is its default ("ema")
+    today = dataclasses.replace(old, context=dataclasses.replace(old.context, corro_anchor="pooled", corro_negatives_of="positive"))
+    assert back.section_hash("data", "context") == old.section_hash("data", "context") != today.section_hash("data", "context")
+    d["context"]["corro_anchor"] = "pooled"  # a field the file has keeps the file's value
+    assert config_from_json(d).context.corro_anchor == "pooled"
+
+
 @pytest.mark.parametrize("preset", ["quick", "cpu", "paper"])
 def test_every_family_preset_builds_a_working_planner_network(preset):
     """Each env x preset gives a U-Net whose horizon fits its levels, and the paper's per-env knobs."""

@@ -6,6 +6,8 @@ warm-start quality. Usage: python bench/context/probe.py RUN_DIR [--seed 0] [--c
 (`--context` picks a TD agent's own encoder: focal_context, corro_context; `--per-task` also prints, per test
 task and quality, the probe's error and how far its z lies from the nearest training task's z, against the
 training tasks' own nearest-neighbour distances: is one task's context out of the training distribution?).
+It also prints the training tasks' z spread against the spread between two draws of windows, and how often a
+task's second draw lands nearest its own first: a collapsed encoder has a spread near 0 and chance there.
 """
 
 from __future__ import annotations
@@ -34,8 +36,8 @@ def main() -> None:
     n_win = cfg.eval.context_windows if args.windows is None else args.windows
     g = torch.Generator().manual_seed(0)
 
-    def zs(tasks, q):
-        return infer_contexts(model, load_datasets(run.data, fam, tasks, q), norms, n_win, fam.obs_dim, fam.act_dim, g).numpy()
+    def zs(tasks, q, gen=g):
+        return infer_contexts(model, load_datasets(run.data, fam, tasks, q), norms, n_win, fam.obs_dim, fam.act_dim, gen).numpy()
 
     train, test = fam.train_tasks(), fam.test_tasks()
     Z = zs(train, "expert")
@@ -51,6 +53,14 @@ def main() -> None:
         return np.linalg.solve(bias(M).T @ bias(M) + 1e-3 * np.eye(M.shape[1] + 1), bias(M).T @ Y)
 
     print(f"probe fit on train-task expert z: train rmse {np.sqrt(((Zb @ W - Y) ** 2).mean()):.4f}")
+    # Where the task has more parameters than a linear probe can fit from the training tasks (Hopper, Walker),
+    # ask instead whether z is one point (collapse) and whether fresh windows of a task land nearest its own z.
+    Z2 = zs(train, "expert", torch.Generator().manual_seed(1))  # its own draws: the probe's numbers below stay as before
+    spread = np.sqrt(((Z - Z.mean(0)) ** 2).sum(1).mean())
+    redraw = np.sqrt(((Z2 - Z) ** 2).sum(1).mean())
+    own = (np.linalg.norm(Z2[:, None] - Z[None], axis=-1).argmin(1) == np.arange(len(Z))).mean()
+    print(f"train-task expert z: spread {spread:.4g} (rms distance from their mean), {redraw:.4g} between two draws of windows; "
+          f"a redraw lands nearest its own task {own:.2f} (chance {1 / len(Z):.2f})")
     d_train = np.linalg.norm(Z[:, None] - Z[None], axis=-1) + np.diag(np.full(len(Z), np.inf))
     if args.per_task:
         print(f"training tasks' nearest-neighbour z distance: median {np.median(d_train.min(1)):.3f}, max {d_train.min(1).max():.3f}")

@@ -13,7 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from metadiffuser.config_compat import LATE_FIELDS, context_identity, without_neutral
+from metadiffuser.config_compat import EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, without_neutral
 
 PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
@@ -240,18 +240,22 @@ def config_sections() -> dict[str, type]:
 
 
 def config_from_json(d: dict) -> Config:
-    """Rebuild a Config from `config.json`, rejecting unknown keys with their names."""
+    """Rebuild a Config from `config.json`, rejecting unknown keys with their names. A field the
+    file lacks was added after it was written, so it takes its neutral value (the code as it was
+    then; config_compat), not today's default: a CORRO run from before pooled anchors became the
+    default reads back as the recorded-anchor run it was, and its checkpoints still match."""
     sub = config_sections()
 
-    def build(cls: type, data: dict) -> Any:
+    def build(cls: type, data: dict, section: str = "") -> Any:
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = set(data) - set(fields)
         if unknown:
             raise ValueError(f"unknown config key(s) for {cls.__name__}: {', '.join(sorted(unknown))}")
-        kw: dict[str, Any] = {}
+        neutral = {**LATE_FIELDS.get(section, {}), **EVAL_ADDED_FIELDS.get(section, {})}
+        kw: dict[str, Any] = {k: v for k, v in neutral.items() if k in fields and k not in data}
         for name, value in data.items():
             if cls is Config and name in sub:
-                kw[name] = build(sub[name], value)
+                kw[name] = build(sub[name], value, name)
             elif isinstance(value, list):
                 kw[name] = tuple(value)
             else:
