@@ -74,6 +74,29 @@ def test_a_config_json_written_before_a_field_reads_it_at_its_neutral_value():
     assert config_from_json(d).context.corro_anchor == "pooled"
 
 
+def test_a_run_written_before_a_field_still_matches_todays_config_where_the_field_does_not_act(tmp_path):
+    """An old MetaDiffuser run lacks CORRO's late fields; it reads them at their neutral values, which
+    differ from today's defaults, yet today's config is the same run (the guard compares identities).
+    An old CORRO run differs from today's CORRO defaults, and the guard says so."""
+    from metadiffuser.runs import RunDir, save_config
+
+    for agent, encoder, same in (("planner", "learned", True), ("corro", "corro", False)):
+        today = make_config("point-robot", "cpu")
+        today = dataclasses.replace(today, agent=agent, context=dataclasses.replace(today.context, encoder=encoder))
+        d = json.loads(json.dumps(today.to_json()))
+        del d["context"]["corro_anchor"], d["context"]["corro_negatives_of"]
+        run = RunDir(tmp_path / agent)
+        run.root.mkdir()
+        run.config.write_text(json.dumps(d))
+        if same:
+            save_config(run, dataclasses.replace(today, seeds=(0, 1)))
+            assert json.loads(run.config.read_text())["seeds"] == [0, 1]
+        else:
+            with pytest.raises(ValueError, match="another config.*context"):
+                save_config(run, today)
+            assert json.loads(run.config.read_text()) == d  # nothing written over
+
+
 @pytest.mark.parametrize("preset", ["quick", "cpu", "paper"])
 def test_every_family_preset_builds_a_working_planner_network(preset):
     """Each env x preset gives a U-Net whose horizon fits its levels, and the paper's per-env knobs."""

@@ -226,6 +226,14 @@ class Config:
         d = dataclasses.asdict(getattr(self, name))
         return context_identity(d) if name == "context" else without_neutral(d, LATE_FIELDS.get(name, {}))
 
+    def identity(self) -> dict:
+        """What the run is, as two configs are compared (a run directory's guard, eval-only checks):
+        each section as its hashes see it (`section`), the other settings as they are, the runtime
+        keys left out. So a field that does not act on this run (another encoder's, or one at its
+        neutral value) never makes an old run differ from today's config."""
+        sections = config_sections()
+        return {k: (self.section(k) if k in sections else v) for k, v in self.to_json().items() if k not in RUNTIME_KEYS}
+
     def section_hash(self, *names: str) -> str:
         """Hash of the named sections plus the env: a checkpoint records what it was trained with."""
         blob = json.dumps({"env": self.env, **{n: self.section(n) for n in names}}, sort_keys=True)

@@ -24,7 +24,7 @@ from typing import Any, Concatenate, ParamSpec, TypeVar
 import torch
 
 from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, read_meta
-from metadiffuser.config import RUNTIME_KEYS, Config, config_from_json
+from metadiffuser.config import Config, config_from_json
 from metadiffuser.data.episodes import DatasetError
 from metadiffuser.data.storage import read_index
 from metadiffuser.envs import TaskFamily, get_family
@@ -138,8 +138,8 @@ def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[st
 def save_config(run: RunDir, cfg: Config, force: bool = False) -> None:
     """Write config.json; refuses to replace the config of an existing run with a different one."""
     if run.config.exists() and not force:
-        a, b = load_config(run).to_json(), cfg.to_json()
-        diff = [k for k in a if a[k] != b[k] and k not in RUNTIME_KEYS]
+        a, b = load_config(run).identity(), cfg.identity()
+        diff = [k for k in b if a.get(k) != b[k]]
         if diff:
             raise ValueError(
                 f"{run.root} already holds a run with another config (differs in: {', '.join(diff)}); "

@@ -77,8 +77,8 @@ EVAL_SECTIONS = ("planner", "eval")
 
 def eval_only(base: Config, cfg: Config) -> bool:
     """cfg trains exactly what base trains (it may evaluate differently)."""
-    a, b = base.to_json(), cfg.to_json()
-    return all(a[k] == b[k] for k in a if k not in EVAL_ONLY)
+    a, b = base.identity(), cfg.identity()
+    return all(a.get(k) == b[k] for k in b if k not in EVAL_ONLY)
 
 
 def settings_diff(stored: Config, cfg: Config) -> list[tuple[str, str]]:
