@@ -77,15 +77,16 @@ def test_a_config_json_written_before_a_field_reads_it_at_its_neutral_value():
 def test_a_run_written_before_a_field_still_matches_todays_config_where_the_field_does_not_act(tmp_path):
     """An old MetaDiffuser run lacks CORRO's late fields; it reads them at their neutral values, which
     differ from today's defaults, yet today's config is the same run (the guard compares identities).
-    An old CORRO run differs from today's CORRO defaults, and the guard says so."""
+    An old CORRO run (the agent, whose own encoder is CORRO whatever `context.encoder` says, or
+    Ours+CORRO) differs from today's CORRO defaults, and the guard says so."""
     from metadiffuser.runs import RunDir, save_config
 
-    for agent, encoder, same in (("planner", "learned", True), ("corro", "corro", False)):
+    for agent, encoder, same in (("planner", "learned", True), ("corro", "learned", False), ("planner", "corro", False)):
         today = make_config("point-robot", "cpu")
         today = dataclasses.replace(today, agent=agent, context=dataclasses.replace(today.context, encoder=encoder))
         d = json.loads(json.dumps(today.to_json()))
         del d["context"]["corro_anchor"], d["context"]["corro_negatives_of"]
-        run = RunDir(tmp_path / agent)
+        run = RunDir(tmp_path / f"{agent}-{encoder}")
         run.root.mkdir()
         run.config.write_text(json.dumps(d))
         if same:

@@ -13,7 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from metadiffuser.config_compat import EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, without_neutral
+from metadiffuser.config_compat import ENCODER_FIELDS, EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, without_neutral
 
 PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
@@ -230,9 +230,12 @@ class Config:
         """What the run is, as two configs are compared (a run directory's guard, eval-only checks):
         each section as its hashes see it (`section`), the other settings as they are, the runtime
         keys left out. So a field that does not act on this run (another encoder's, or one at its
-        neutral value) never makes an old run differ from today's config."""
-        sections = config_sections()
-        return {k: (self.section(k) if k in sections else v) for k, v in self.to_json().items() if k not in RUNTIME_KEYS}
+        neutral value) never makes an old run differ from today's config. A TD agent (focal, corro)
+        trains the encoder it is named for, whatever `context.encoder` says, so that encoder's fields count."""
+        sections, cfg = config_sections(), self
+        if self.agent in ENCODER_FIELDS:
+            cfg = dataclasses.replace(self, context=dataclasses.replace(self.context, encoder=typing.cast(Any, self.agent)))
+        return {k: (cfg.section(k) if k in sections else v) for k, v in cfg.to_json().items() if k not in RUNTIME_KEYS}
 
     def section_hash(self, *names: str) -> str:
         """Hash of the named sections plus the env: a checkpoint records what it was trained with."""
