@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, corro_losses, info_nce, other_tasks
-from metadiffuser.context.models import ContextModel
+from metadiffuser.context.models import ContextModel, hidden_window_columns
 from metadiffuser.context.pretrain import CONTRASTIVE, pretrain_context
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.resume import TrainRuntime
@@ -106,6 +106,32 @@ def test_pooled_anchors_are_other_rows_relabelled_under_the_own_task():
         corro_losses(enc, PooledCVAE(o, a), tasks, tr, 4, 3, 0.1, torch.Generator(), anchor="pooled")
     with pytest.raises(ValueError, match="at least 4 per task"):
         corro_losses(enc, rel, tasks, tr, 4, 3, 0.1, torch.Generator(), set_size=2)
+
+
+def test_hidden_columns_are_zeroed_in_every_row_the_contrastive_loss_embeds():
+    """context.hidden_obs with CORRO's encoder: the anchor, positive and negatives it embeds carry 0
+    in s[1] and s'[1], so moving those columns of the data leaves the anchor and positive it sees
+    as they were (the relabeller, which still reads them, makes the negatives)."""
+    torch.manual_seed(0)
+    o, a = 2, 2
+    cols = hidden_window_columns((1,), o, a)
+    enc, rel = CorroEncoder(2 * o + a + 1, 1, 8, 16), RelabelModel(o, a, 4, 16)
+    tr, tasks = torch.randn(6, 2, 2 * o + a + 1), torch.tensor([0, 1, 2, 3, 0, 1])
+
+    def embedded(x: torch.Tensor, hidden: torch.Tensor | None = cols) -> list[torch.Tensor]:
+        seen = _spy_embed(enc)
+        corro_losses(enc, rel, tasks, x, 4, 3, 0.1, torch.Generator().manual_seed(0), hidden_columns=hidden)
+        del enc.embed  # the spy; the class method again
+        return seen
+
+    base = embedded(tr)
+    assert len(base) == 3 and all(torch.equal(x[..., cols], torch.zeros_like(x[..., cols])) for x in base)
+    moved = tr.clone()
+    moved[..., cols] += 3.0
+    q, k, _ = embedded(moved)
+    assert torch.equal(q, base[0]) and torch.equal(k, base[1])
+    q_open = embedded(moved, None)[0]
+    assert torch.equal(q_open, moved[:, 0]) and not torch.equal(q_open, base[0])
 
 
 def test_cvae_kl_closed_form():

@@ -91,3 +91,18 @@ def test_the_medium_calibration_is_part_of_the_data_identity():
     description (stored with the datasets) records it; families that calibrate on all tasks don't."""
     assert get_family("metaworld-reach").describe()["calibration_tasks"] == 5
     assert "calibration_tasks" not in get_family("point-robot").describe()
+
+
+def test_reach_hides_its_resting_object_from_the_encoder_in_every_preset():
+    """Meta-World reach's object position (obs[4:7], obs[22:25]) is drawn with the goal but read by
+    neither reward nor dynamics: every preset hides it from E. Push and pick-place move the object,
+    so they keep it."""
+    for preset in ("quick", "cpu", "paper"):
+        assert make_config("metaworld-reach", preset).context.hidden_obs == (4, 5, 6, 22, 23, 24)
+        assert make_config("metaworld-push", preset).context.hidden_obs == ()
+        assert make_config("metaworld-pick-place", preset).context.hidden_obs == ()
+    family = get_family("metaworld-reach")
+    hidden = list(family.task_irrelevant_obs)
+    for task in family.train_tasks()[:3]:  # the dims hold the object ML1 drew for the task (rand_vec[:3])
+        obs, _ = family.make_env(task).reset(seed=0)
+        np.testing.assert_allclose(obs[hidden], np.tile(task.params[:3], 2), atol=1e-5)

@@ -28,7 +28,7 @@ import tyro
 from metadiffuser import pipeline
 from metadiffuser.commands.bench import main as bench_main
 from metadiffuser.commands.visualize import main as visualize_main
-from metadiffuser.config import PRESETS, Config
+from metadiffuser.config import PRESETS, Config, identity_diff
 from metadiffuser.evaluation.report import markdown_table, read_results, summarize, summary_columns
 from metadiffuser.experiments.definitions import EXPERIMENTS, get_experiment, select_arms
 from metadiffuser.experiments.jobs import RayExecutor
@@ -107,8 +107,7 @@ def stage_main(stage: str, argv: list[str]) -> int:
         for seed in cfg.seeds:
             fn(cfg, run, seed, force=known.force, progress=progress)
     elif stage == "evaluate":
-        stored = load_config(run).identity() if run.config.exists() else None
-        if not known.tag and stored is not None and any(stored.get(k) != v for k, v in cfg.identity().items()):
+        if not known.tag and run.config.exists() and identity_diff(load_config(run), cfg):
             print("metadiffuser evaluate: these settings differ from the run's config.json; give --tag NAME so results.json is kept", file=sys.stderr)
             return 2
         records = pipeline.evaluate(cfg, run, tag=known.tag, progress=progress)

@@ -13,7 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from metadiffuser.config_compat import ENCODER_FIELDS, EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, without_neutral
+from metadiffuser.config_compat import AGENT_ENCODERS, EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, without_neutral
 
 PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
@@ -233,14 +233,21 @@ class Config:
         neutral value) never makes an old run differ from today's config. A TD agent (focal, corro)
         trains the encoder it is named for, whatever `context.encoder` says, so that encoder's fields count."""
         sections, cfg = config_sections(), self
-        if self.agent in ENCODER_FIELDS:
-            cfg = dataclasses.replace(self, context=dataclasses.replace(self.context, encoder=typing.cast(Any, self.agent)))
+        if self.agent in AGENT_ENCODERS:
+            cfg = dataclasses.replace(self, context=dataclasses.replace(self.context, encoder=typing.cast(Any, AGENT_ENCODERS[self.agent])))
         return {k: (cfg.section(k) if k in sections else v) for k, v in cfg.to_json().items() if k not in RUNTIME_KEYS}
 
     def section_hash(self, *names: str) -> str:
         """Hash of the named sections plus the env: a checkpoint records what it was trained with."""
         blob = json.dumps({"env": self.env, **{n: self.section(n) for n in names}}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def identity_diff(stored: Config, cfg: Config) -> list[str]:
+    """The keys of `cfg.identity()` in which it differs from `stored`: what the run guards and the
+    eval-only check compare (an empty list: the same run)."""
+    a, b = stored.identity(), cfg.identity()
+    return [k for k in b if a.get(k) != b[k]]
 
 
 def config_sections() -> dict[str, type]:

@@ -31,6 +31,9 @@ EVAL_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"lower_order_fina
 # Context fields that only one encoder reads (by name prefix): a run on another encoder leaves them out
 # of its hash, so their defaults can change (CORRO's anchors) without retraining every other run.
 ENCODER_FIELDS: dict[str, str] = {"corro": "corro_", "focal": "focal_"}
+# The TD agents (methods.td_agent) and the encoder each trains whatever context.encoder says: a run of
+# one is compared and hashed with that encoder's fields.
+AGENT_ENCODERS: dict[str, str] = {"focal": "focal", "corro": "corro"}
 
 
 def context_identity(context: dict) -> dict:

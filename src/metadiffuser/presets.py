@@ -16,6 +16,7 @@ from typing import Any
 
 from metadiffuser.config import PRESETS, Config, with_overrides
 from metadiffuser.envs import get_family
+from metadiffuser.envs.base import TaskFamily
 
 
 @dataclass(frozen=True)
@@ -192,11 +193,17 @@ for _name in ("ant-dir", "hopper-param", "walker-param"):
 
 
 def preset_layers(env: str, preset: str) -> list[dict]:
-    """The override layers of `preset` for `env`, in the order they apply."""
+    """The override layers of `preset` for `env`, in the order they apply: the suite's, then what
+    the family itself declares (observations E must not see, in every preset)."""
 
     family = get_family(env)  # fail early on an unknown env name
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
+    hidden = [{"context.hidden_obs": family.task_irrelevant_obs}] if family.task_irrelevant_obs else []
+    return _suite_layers(env, family, preset) + hidden
+
+
+def _suite_layers(env: str, family: TaskFamily, preset: str) -> list[dict]:
     long = family.suite in ("mujoco", "metaworld")  # episodes of hundreds of steps
     fs = PAPER_SETTINGS.get(env)
     n_train = len(family.train_tasks())

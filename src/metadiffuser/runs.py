@@ -24,7 +24,7 @@ from typing import Any, Concatenate, ParamSpec, TypeVar
 import torch
 
 from metadiffuser.checkpoint import CheckpointError, atomic_write_text, load_checkpoint, read_meta
-from metadiffuser.config import Config, config_from_json
+from metadiffuser.config import Config, config_from_json, identity_diff
 from metadiffuser.data.episodes import DatasetError
 from metadiffuser.data.storage import read_index
 from metadiffuser.envs import TaskFamily, get_family
@@ -138,8 +138,7 @@ def load_stage_checkpoint(cfg: Config, path: Path, kind: str, sections: tuple[st
 def save_config(run: RunDir, cfg: Config, force: bool = False) -> None:
     """Write config.json; refuses to replace the config of an existing run with a different one."""
     if run.config.exists() and not force:
-        a, b = load_config(run).identity(), cfg.identity()
-        diff = [k for k in b if a.get(k) != b[k]]
+        diff = identity_diff(load_config(run), cfg)
         if diff:
             raise ValueError(
                 f"{run.root} already holds a run with another config (differs in: {', '.join(diff)}); "

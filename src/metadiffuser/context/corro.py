@@ -86,6 +86,7 @@ def corro_losses(
     anchor: str = "real",
     set_size: int = 1,
     negatives_of: str = "anchor",
+    hidden_columns: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """tr [B, M >= 2 set_size, D] normalised transitions of task tasks[b]. The anchor is the first
     `set_size` of them, the positive the next `set_size` (CORRO: one each; with more, their
@@ -96,7 +97,8 @@ def corro_losses(
     negatives_of = "positive" the negatives relabel the positive's (s, a) instead, so the positive and
     its negatives differ in (r, s') alone and nothing is won by ignoring the task. The
     relabeller learns from all M; what it makes is detached, so the contrastive loss never trains
-    it to make negatives easy."""
+    it to make negatives easy. `hidden_columns` (ContextModel.hidden_columns) are zeroed in every row
+    the encoder embeds, as in the windows it encodes later; the relabeller still sees them."""
     m = set_size
     if tr.shape[1] < 2 * m:
         raise ValueError(f"CORRO with sets of {m} transitions needs at least {2 * m} per task in a batch (context.targets_per_task), got {tr.shape[1]}")
@@ -126,6 +128,8 @@ def corro_losses(
         else:
             r_neg, s2_neg = relabel.sample(s0, a0, generator, per_set=True)
     negatives = torch.cat([s0, a0, r_neg[..., None], s2_neg], -1)  # [B, n, m, D]
+    if hidden_columns is not None and len(hidden_columns):
+        q, k, negatives = (x.index_fill(-1, hidden_columns, 0.0) for x in (q, k, negatives))
     if m == 1:  # CORRO's single transitions (kept free of a re-normalisation, so its runs reproduce)
         nce = info_nce(encoder.embed(q[:, 0]), encoder.embed(k[:, 0]), encoder.embed(negatives[:, :, 0]), temperature)
     else:

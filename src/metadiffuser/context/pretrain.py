@@ -50,7 +50,7 @@ def _contrastive(b: Batch) -> dict[str, torch.Tensor]:
     nce_settings = (c.corro_negatives, c.corro_temperature, b.generator, c.corro_anchor, c.corro_set_size, c.corro_negatives_of)
     encoder, relabel = b.model.encoder, b.modules["relabel"]
     assert isinstance(encoder, CorroEncoder) and isinstance(relabel, RelabelModel | PooledCVAE)  # pretrain_context checked both
-    extra = corro_losses(encoder, relabel, b.tasks.to(b.w.device), b.tr, b.n_tasks, *nce_settings)
+    extra = corro_losses(encoder, relabel, b.tasks.to(b.w.device), b.tr, b.n_tasks, *nce_settings, hidden_columns=b.model.hidden_columns)
     return {**losses, **extra, "total": losses["total"] + extra["nce"] + extra["relabel"]}
 
 
@@ -64,8 +64,6 @@ def _metric(b: Batch) -> dict[str, torch.Tensor]:
 
 def _corro_modules(cfg: ContextConfig, obs_dim: int, act_dim: int, n_tasks: int) -> dict[str, nn.Module]:
     """CORRO's negative generator, learning beside the encoder."""
-    if cfg.hidden_obs:
-        raise ValueError("context.hidden_obs is not supported with CORRO's contrastive encoder (it embeds raw transitions)")
     if 2 * cfg.corro_set_size > cfg.targets_per_task:
         need = 2 * cfg.corro_set_size
         raise ValueError(f"context.corro_set_size {cfg.corro_set_size} needs context.targets_per_task >= {need} (anchor and positive sets), got {cfg.targets_per_task}")

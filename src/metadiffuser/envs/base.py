@@ -68,6 +68,10 @@ class TaskFamily(abc.ABC):
     # analytic or scripted), and episodes report info["success"] (Meta-World).
     learned_experts: bool = False
     reports_success: bool = False
+    # Observation dimensions that change from task to task but that no task's reward or dynamics
+    # depend on (Meta-World reach's resting puck). Left visible, E names training tasks by them and
+    # places a test task by the wrong neighbour; every preset hides them from E (context.hidden_obs).
+    task_irrelevant_obs: tuple[int, ...] = ()
     # Which suite the family belongs to, declared by each: what presets are tuned for (episode length,
     # expert kind, data sizes). A new family picks the suite whose settings suit it.
     suite: Literal["toy", "mujoco", "metaworld"]

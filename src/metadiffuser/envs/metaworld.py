@@ -27,6 +27,10 @@ import numpy as np
 from metadiffuser.envs.base import Task, TaskFamily
 
 GOAL_SLOT = slice(36, 39)
+# The object's position in the current and the previous frame (obs[4:7], obs[22:25]). ML1 draws it
+# with the goal, but reach's reward and dynamics never read it: on reach it is a task label that
+# means nothing (docs/results/metaworld.md). On push and pick-place it is the thing the task moves.
+OBJECT_POS = (4, 5, 6, 22, 23, 24)
 ML1_NAMES = {"metaworld-reach": "reach-v3", "metaworld-push": "push-v3", "metaworld-pick-place": "pick-place-v3"}
 
 
@@ -89,6 +93,7 @@ class MetaWorldFamily(TaskFamily):
         if name not in ML1_NAMES:
             raise ValueError(f"unknown Meta-World family {name!r}; known: {', '.join(ML1_NAMES)}")
         self.name, self.ml1_name, self.task_seed, self.n_test = name, ML1_NAMES[name], benchmark_seed, n_test
+        self.task_irrelevant_obs = OBJECT_POS if name == "metaworld-reach" else ()
         self._policy = None
 
     @property

@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from metadiffuser import pipeline
-from metadiffuser.config import RUNTIME_KEYS, Config
+from metadiffuser.config import RUNTIME_KEYS, Config, identity_diff
 from metadiffuser.config_compat import planner_identity
 from metadiffuser.evaluation.report import read_results
 from metadiffuser.methods.registry import agent_of
@@ -77,8 +77,7 @@ EVAL_SECTIONS = ("planner", "eval")
 
 def eval_only(base: Config, cfg: Config) -> bool:
     """cfg trains exactly what base trains (it may evaluate differently)."""
-    a, b = base.identity(), cfg.identity()
-    return all(a.get(k) == b[k] for k in b if k not in EVAL_ONLY)
+    return not [k for k in identity_diff(base, cfg) if k not in EVAL_ONLY]
 
 
 def settings_diff(stored: Config, cfg: Config) -> list[tuple[str, str]]:

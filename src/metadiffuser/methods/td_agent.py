@@ -23,6 +23,7 @@ import torch
 from metadiffuser.baselines.brac import Brac, BracPolicy, TanhGaussianPolicy, Transitions, train_brac
 from metadiffuser.checkpoint import load_module, module_tensors
 from metadiffuser.config import Config, with_overrides
+from metadiffuser.config_compat import AGENT_ENCODERS
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.z_bank import learned_z_bank
 from metadiffuser.data.episodes import TaskDataset
@@ -88,7 +89,7 @@ class TDAgent:
         return self.policy_for(z, episodes_per_task)
 
 
-ENCODER_OF = {"focal": "focal", "corro": "corro"}  # each TD agent and the encoder it fixes
+ENCODER_OF = AGENT_ENCODERS  # each TD agent and the encoder it fixes
 
 
 def context_name(agent: str) -> str:
