@@ -18,9 +18,7 @@ from pathlib import Path
 import torch
 
 from metadiffuser.diagnostics import warm_start_states
-from metadiffuser.methods.registry import load_agent
-from metadiffuser.runs import RunDir, family_of, load_config
-from metadiffuser.runtime import resolve_device
+from metadiffuser.methods.registry import open_agent
 
 
 def main() -> None:
@@ -30,10 +28,7 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=64, help="states per test task")
     ap.add_argument("--scales", type=float, nargs="*", default=[], help="extra guide scales to try (each with lambda 0 and 2)")
     args = ap.parse_args()
-    run = RunDir(args.run)
-    cfg = load_config(run)
-    family = family_of(cfg)
-    agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
+    run, cfg, family, agent = open_agent(args.run, args.seed)
     obs_all, z_all = warm_start_states(run, family, agent, args.states)
     base = dataclasses.replace(cfg.planner, n_candidates=1)
 

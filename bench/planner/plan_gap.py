@@ -29,9 +29,8 @@ import torch
 
 from metadiffuser.data.prepare import normalize_plans
 from metadiffuser.data.storage import load_datasets
-from metadiffuser.methods.registry import load_agent
-from metadiffuser.runs import RunDir, family_of, load_config
-from metadiffuser.runtime import resolve_device, seed_everything
+from metadiffuser.methods.registry import open_agent
+from metadiffuser.runtime import seed_everything
 from metadiffuser.visualization.figures import plan_discrepancy, with_lambda
 from metadiffuser.visualization.recording import record_episodes, replay_open_loop, unnormalize_plans
 
@@ -67,10 +66,7 @@ def main() -> None:
     ap.add_argument("--guide-scale", type=float, default=None, help="the guide scale for every lambda (default: the run's)")
     ap.add_argument("--first-step", action="store_true", help="also print, per state dimension, how far the plan's s_1 lies from the reached s_1 against the real step s_0 -> s_1")
     args = ap.parse_args()
-    run = RunDir(args.run)
-    cfg = load_config(run)
-    family = family_of(cfg)
-    agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
+    run, cfg, family, agent = open_agent(args.run, args.seed)
     if args.guide_scale is not None:
         agent.planner = agent.planner.with_config(dataclasses.replace(agent.planner.cfg, guide_scale=args.guide_scale))
     tasks = family.test_tasks()

@@ -22,11 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from metadiffuser.data.storage import load_datasets
-from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample
-from metadiffuser.methods.registry import load_agent
-from metadiffuser.runs import RunDir, family_of, load_config
-from metadiffuser.runtime import resolve_device
+from metadiffuser.diagnostics import warm_start_pairs
+from metadiffuser.methods.registry import open_agent
 
 SOLVERS: dict[str, dict[str, Any]] = {
     "ddpm": dict(solver="ddpm"),
@@ -34,22 +31,6 @@ SOLVERS: dict[str, dict[str, Any]] = {
     "ddim eta 0, all K": dict(solver="ddim", eta=0.0),
     "ddim eta 0, 10 steps": dict(solver="ddim", sample_steps=10, eta=0.0),
 }
-
-
-def paired_states(run: RunDir, family, agent, per_task: int) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
-    """`per_task` (state, action) pairs from each test task's expert warm-start data and that task's z."""
-    warm = load_datasets(run.data, family, family.test_tasks(), "expert")
-    z_task = agent.contexts(warm, torch.Generator().manual_seed(0))
-    rng = np.random.default_rng(0)
-    obs, act, zs = [], [], []
-    for j, ds in enumerate(warm):
-        states = np.concatenate([e.observations[:-1] for e in ds.episodes])
-        actions = np.concatenate([e.actions for e in ds.episodes])
-        pick = rng.integers(0, len(states), per_task)
-        obs.append(states[pick])
-        act.append(actions[pick])
-        zs.append(z_task[j : j + 1].expand(per_task, -1))
-    return np.concatenate(obs).astype(np.float32), np.concatenate(act).astype(np.float32), torch.cat(zs)
 
 
 def stats_row(label: str, a: np.ndarray, data: np.ndarray | None) -> str:
@@ -67,27 +48,17 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=8, help="states per test task")
     ap.add_argument("--draws", type=int, default=4, help="noise draws per solver")
     args = ap.parse_args()
-    run = RunDir(args.run)
-    cfg = load_config(run)
-    family = family_of(cfg)
     torch.set_num_threads(1)
-    agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
-    planner = agent.planner.with_config(dataclasses.replace(cfg.planner, n_candidates=1, guide_scale=0.0))
-    obs, data_act, z = paired_states(run, family, agent, args.states)
-    H, D = planner.model.horizon, family.obs_dim + family.act_dim
-    cond = torch.zeros(len(obs), H, D)
-    cond[:, 0, : family.obs_dim] = torch.from_numpy(planner.norms.obs.normalize(obs))
-    denoise = planner.denoiser(z)
+    run, cfg, family, agent = open_agent(args.run, args.seed)
+    unguided = dataclasses.replace(cfg.planner, n_candidates=1, guide_scale=0.0)
+    obs, data_act, z = warm_start_pairs(run, family, agent, args.states)
 
-    @torch.no_grad()
-    def a0(opts: dict, draw: int) -> np.ndarray:
-        o = SolverOptions(clip_denoised=cfg.planner.clip_denoised, **opts)
-        x_top = randn_on(cond.shape, cond.device, torch.Generator().manual_seed(1 + draw))
-        x = sample(denoise, planner.diffusion, cond, planner.mask, o, x_init=x_top, generator=torch.Generator().manual_seed(100 + draw))
-        act = planner.norms.act.unnormalize(x[:, 0, family.obs_dim :].numpy())
-        return np.clip(act, -1.0, 1.0)  # the action box every family shares, as the planner clips
+    def a0(opts: dict[str, Any], draw: int) -> np.ndarray:
+        """The executed action in env units (the planner's own act), under the solver `opts`."""
+        planner = agent.planner.with_config(dataclasses.replace(unguided, **{"sample_steps": None, "eta": 0.0, **opts}))
+        return planner.act(obs, z, torch.Generator().manual_seed(1 + draw))
 
-    print(f"run {args.run} seed {args.seed}: {len(obs)} states x {args.draws} draws, K = {planner.diffusion.K}, omega {cfg.planner.omega}, no guide")
+    print(f"run {args.run} seed {args.seed}: {len(obs)} states x {args.draws} draws, K = {agent.planner.diffusion.K}, omega {cfg.planner.omega}, no guide")
     print("| a_0 from | mean abs a (per dim) | abs a > 0.9 | mean abs error to the data's a |")
     print("|---|---|---|---|")
     print(stats_row("the data", data_act, None))

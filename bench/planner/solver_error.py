@@ -20,9 +20,7 @@ import torch
 
 from metadiffuser.diagnostics import warm_start_states
 from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample
-from metadiffuser.methods.registry import load_agent
-from metadiffuser.runs import RunDir, family_of, load_config
-from metadiffuser.runtime import resolve_device
+from metadiffuser.methods.registry import open_agent
 
 
 def main() -> None:
@@ -32,11 +30,8 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=16, help="states per test task")
     ap.add_argument("--steps", type=int, nargs="*", default=[5, 10, 14, 20])
     args = ap.parse_args()
-    run = RunDir(args.run)
-    cfg = load_config(run)
-    family = family_of(cfg)
     torch.set_num_threads(1)
-    agent = load_agent(cfg, run, args.seed, resolve_device(cfg.device))
+    run, cfg, family, agent = open_agent(args.run, args.seed)
     planner = agent.planner.with_config(dataclasses.replace(cfg.planner, n_candidates=1, guide_scale=0.0))
     obs_all, z = warm_start_states(run, family, agent, args.states)
     H, D = planner.model.horizon, family.obs_dim + family.act_dim

@@ -74,18 +74,28 @@ def true_next(family, task, states: np.ndarray, actions: np.ndarray) -> np.ndarr
     return np.asarray(out, np.float32)
 
 
-def warm_start_states(run, family, agent, per_task: int) -> tuple[np.ndarray, torch.Tensor]:
-    """`per_task` states drawn from each test task's expert warm-start data, and that task's z from the
-    same data (as at meta-test time): observations [T * per_task, obs_dim] and contexts [T * per_task, z]."""
+def warm_start_pairs(run, family, agent, per_task: int) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+    """`per_task` (state, action) pairs drawn from each test task's expert warm-start data, and that
+    task's z from the same data (as at meta-test time): observations [T * per_task, obs_dim], the
+    data's actions there [T * per_task, act_dim] and contexts [T * per_task, z]."""
     warm = load_datasets(run.data, family, family.test_tasks(), "expert")
     z_task = agent.contexts(warm, torch.Generator().manual_seed(0))
     rng = np.random.default_rng(0)
-    obs, zs = [], []
+    obs, act, zs = [], [], []
     for j, ds in enumerate(warm):
         states = np.concatenate([e.observations[:-1] for e in ds.episodes])
-        obs.append(states[rng.integers(0, len(states), per_task)])
+        pick = rng.integers(0, len(states), per_task)
+        obs.append(states[pick])
+        act.append(np.concatenate([e.actions for e in ds.episodes])[pick])
         zs.append(z_task[j : j + 1].expand(per_task, -1))
-    return np.concatenate(obs).astype(np.float32), torch.cat(zs)
+    return np.concatenate(obs).astype(np.float32), np.concatenate(act).astype(np.float32), torch.cat(zs)
+
+
+def warm_start_states(run, family, agent, per_task: int) -> tuple[np.ndarray, torch.Tensor]:
+    """The states and contexts of `warm_start_pairs`: observations [T * per_task, obs_dim] and
+    contexts [T * per_task, z]."""
+    obs, _, z = warm_start_pairs(run, family, agent, per_task)
+    return obs, z
 
 
 def evaluate_snapshot(run: Path, seed: int, step: int, warm: list[str], label: str, extra: list[str]) -> tuple[list[dict], float | None]:

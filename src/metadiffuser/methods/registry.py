@@ -28,7 +28,7 @@ from metadiffuser.methods.specs import AgentSpec
 from metadiffuser.runs import RunDir, family_of, load_config
 from metadiffuser.runtime import resolve_device
 
-__all__ = ["AGENTS", "ENCODERS", "GENERATORS", "agent_of", "encoder_of", "generator_of", "load_agent", "method_name", "open_run"]
+__all__ = ["AGENTS", "ENCODERS", "GENERATORS", "agent_of", "encoder_of", "generator_of", "load_agent", "method_name", "open_agent", "open_run"]
 
 AGENTS: dict[str, AgentSpec] = {spec.name: spec for spec in (planner_agent.AGENT, prompt_dt_agent.AGENT, td_agent.FOCAL, td_agent.CORRO)}
 
@@ -41,6 +41,14 @@ def load_agent(cfg: Config, run: RunDir, seed: int, device: torch.device) -> Age
     """What `evaluate` rolls out, built by the config's agent entry."""
     agent: Agent = agent_of(cfg).load(cfg, run, seed, device)
     return agent
+
+
+def open_agent(path: Path, seed: int) -> tuple[RunDir, Config, TaskFamily, Agent]:
+    """(run, config, family, agent) of an existing run, the agent on the config's device: what
+    tools that inspect a trained planner (bench/planner) start from."""
+    run = RunDir(path)
+    cfg = load_config(run)
+    return run, cfg, family_of(cfg), load_agent(cfg, run, seed, resolve_device(cfg.device))
 
 
 def open_run(path: Path, seed: int, device: str = "cpu", context: str = "context") -> tuple[RunDir, Config, TaskFamily, ContextModel, TrajectoryNormalizers]:
