@@ -28,13 +28,15 @@ from pathlib import Path
 import numpy as np
 
 from metadiffuser.checkpoint import atomic_write_text, read_meta
+from metadiffuser.config import Config
 from metadiffuser.diagnostics import evaluate_snapshot
 from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.presets import make_config
 from metadiffuser.provenance import code_revision
 from metadiffuser.runs import RunDir, load_config
 
-COLUMNS = ("recipe", "seed", "step", "train_core_seconds", "return", "std", "oracle", "fraction_of_oracle", "warm_start")
+COLUMNS = ("recipe", "seed", "step", "train_core_seconds", "return", "std", "oracle", "fraction_of_oracle", "warm_start", "success_rate")
+RECIPE_SECTIONS = ("data", "diffusion")  # what a recipe may change: the training data (e.g. episodes per task) and the diffusion training
 
 
 def core_seconds(run: RunDir, seed: int, step: int, threads: int) -> float:
@@ -61,22 +63,25 @@ def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label
             for r in records:
                 frac = fraction_of_oracle(r["mean_return"], r["oracle_return"])
                 rows.append({"recipe": name, "seed": seed, "step": step, "train_core_seconds": round(secs, 1), "return": round(r["mean_return"], 3),
-                             "std": round(r["std_return"], 3), "oracle": round(r["oracle_return"], 3), "fraction_of_oracle": round(frac, 4), "warm_start": r["warm_start"]})
+                             "std": round(r["std_return"], 3), "oracle": round(r["oracle_return"], 3), "fraction_of_oracle": round(frac, 4), "warm_start": r["warm_start"],
+                             "success_rate": round(r["success_rate"], 4) if "success_rate" in r else ""})  # Meta-World records a success rate
             print(f"{name} seed {seed} step {step}: {rows[-1]['return']} at {secs:.0f} core-s", file=sys.stderr, flush=True)
     return rows
 
 
-def previous_table(prefix: Path, keep_out: set[str]) -> tuple[list[dict], list[str], str]:
-    """Rows of an earlier table (PREFIX.csv) for recipes not in `keep_out` (their runs may be gone:
-    run directories do not always survive a change of machine), their settings rows from PREFIX.md
+def previous_table(prefix: Path, keep_out: set[tuple[str, int]], given: set[str]) -> tuple[list[dict], list[str], str]:
+    """Rows of an earlier table (PREFIX.csv) for the (recipe, seed) pairs not in `keep_out` (their runs
+    may be gone: run directories do not always survive a change of machine, so a recipe's new seed
+    joins the seeds measured before), their settings rows from PREFIX.md for recipes not `given` now
     (marked as carried, against that table's preset or first recipe) and a line naming its command and code."""
     with open(prefix.with_suffix(".csv"), newline="") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["recipe"] not in keep_out]
+        rows = [r for r in csv.DictReader(fh) if (r["recipe"], int(r["seed"])) not in keep_out]
     for r in rows:
         for col in ("seed", "step"):
             r[col] = int(r[col])
         for col in ("train_core_seconds", "return", "std", "oracle", "fraction_of_oracle"):
             r[col] = float(r[col])
+        r["success_rate"] = float(r["success_rate"]) if r.get("success_rate") else ""  # tables before it had the column, or MuJoCo
     md = prefix.with_suffix(".md").read_text().splitlines() if prefix.with_suffix(".md").exists() else []
     settings = [m.groups() for line in md if (m := re.match(r"^\| (\S+) \| (`.*`|.*'s snapshots.*|carried: .*) \| (\S+) \|$", line))]
     header = next((m.group(1) for line in md if (m := re.match(r"^\| recipe \| settings \(against the `(\w+)` preset\)", line))), None)
@@ -84,17 +89,21 @@ def previous_table(prefix: Path, keep_out: set[str]) -> tuple[list[dict], list[s
     names = list(dict.fromkeys(r["recipe"] for r in rows))
     cells = {n: (c if c.startswith("carried: ") else f"carried: {c} (against {first})", h) for n, c, h in settings}
     missing = ("carried (not in the earlier table)", "-")
-    lines = ["| {} | {} | {} |".format(n, *cells.get(n, missing)) for n in names]
+    lines = ["| {} | {} | {} |".format(n, *cells.get(n, missing)) for n in names if n not in given]
     command = next((line.split("Command: ", 1)[1] for line in md if "Command: " in line), "(unknown)")
     code = next((line for line in md if line.startswith("Code ")), "Code (unknown).")
     earlier = [line for line in md if line.startswith("Rows of ")]  # what that table had carried itself
-    note = " ".join([f"Rows of {', '.join(names)} are carried from the earlier table ({command}; {code.rstrip('.')}).", *earlier]) if names else ""
+    carried = sorted({f"{r['recipe']} seed {r['seed']}" for r in rows})
+    note = " ".join([f"Rows of {', '.join(carried)} are carried from the earlier table ({command}; {code.rstrip('.')}).", *earlier]) if names else ""
     return rows, lines, note
 
 
-def settings_diff(base: dict, other: dict) -> str:
-    """The diffusion settings in which `other` differs from `base` (the preset), as flags."""
-    changed = [f"--diffusion.{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in other.items() if base.get(k) != v]
+def settings_diff(base: Config, other: Config) -> str:
+    """The data and diffusion settings in which `other` differs from `base` (the preset), as flags."""
+    changed = []
+    for section in RECIPE_SECTIONS:
+        mine, theirs = base.section(section), other.section(section)
+        changed += [f"--{section}.{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in theirs.items() if mine.get(k) != v]
     return " ".join(changed) or "(the preset)"
 
 
@@ -148,7 +157,8 @@ def main() -> None:
     rows = [row for name, run in recipes for row in recipe_rows(name, run, args.seeds, args.warm_starts, args.label, extra, args.steps, args.cached)]
     raw_flags = [*extra, "--eval.weights", "raw"]
     rows += [row for name in args.raw for row in recipe_rows(f"{name}-raw", runs[name], args.seeds, args.warm_starts, f"{args.label}-raw", raw_flags, args.steps, args.cached)]
-    carried, carried_settings, carried_note = previous_table(args.previous, {r["recipe"] for r in rows}) if args.previous else ([], [], "")
+    measured = {(r["recipe"], r["seed"]) for r in rows}
+    carried, carried_settings, carried_note = previous_table(args.previous, measured, {n for n, _ in measured}) if args.previous else ([], [], "")
     rows += carried
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out.with_suffix(".csv"), "w", newline="") as fh:
@@ -158,12 +168,12 @@ def main() -> None:
     cfgs = {name: load_config(run) for name, run in recipes}
     first = cfgs[recipes[0][0]]
     env, preset = first.env, first.preset
-    base = make_config(env, preset).section("diffusion")  # each recipe's flags against the preset it ran on
+    base = make_config(env, preset)  # each recipe's flags against the preset it ran on
     lines = [f"# Return against diffusion training core-seconds: {env}", "",
              f"Seeds {', '.join(map(str, args.seeds))}; warm start {', '.join(args.warm_starts)}; evaluation flags: `{' '.join(extra) or '(the run config)'}`.",
              f"Plot: `{args.out.with_suffix('.png').name}`. Command: `python bench/training/cost.py {' '.join(argv)}`", "",
              f"| recipe | settings (against the `{preset}` preset) | config hash (diffusion) |", "|---|---|---|"]
-    lines += [f"| {name} | `{settings_diff(base, cfgs[name].section('diffusion'))}` | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name, _ in recipes]
+    lines += [f"| {name} | `{settings_diff(base, cfgs[name])}` | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name, _ in recipes]
     raw_note = "snapshots, planning with the raw weights (`--eval.weights raw`) in place of the EMA's"
     lines += [f"| {name}-raw | {name}'s {raw_note} | {cfgs[name].section_hash('data', 'context', 'diffusion')} |" for name in args.raw]
     lines += carried_settings + (["", carried_note] if carried_note else [])

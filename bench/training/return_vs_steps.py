@@ -38,14 +38,15 @@ def main() -> None:
     if not kept:
         raise SystemExit(f"no snapshots for seed {args.seed} in {args.run}: train it with --snapshot-every N")
     steps = [s for s in kept if not args.steps or s in args.steps]
-    print("| steps | warm start | return | std | fraction of Oracle | eval minutes |")
-    print("|---|---|---|---|---|---|")
+    print("| steps | warm start | return | std | fraction of Oracle | success | eval minutes |")
+    print("|---|---|---|---|---|---|---|")
     for step in steps:
         records, seconds = evaluate_snapshot(args.run, args.seed, step, args.warm_starts, args.label, args.extra)
         minutes = "-" if seconds is None else f"{seconds / 60:.1f}"
         for r in records:
             frac = fraction_of_oracle(r["mean_return"], r["oracle_return"])
-            print(f"| {step} | {r['warm_start']} | {r['mean_return']:.3f} | {r['std_return']:.3f} | {frac:.3f} | {minutes} |", flush=True)
+            success = f"{r['success_rate']:.2f}" if "success_rate" in r else "-"  # Meta-World only
+            print(f"| {step} | {r['warm_start']} | {r['mean_return']:.3f} | {r['std_return']:.3f} | {frac:.3f} | {success} | {minutes} |", flush=True)
 
 
 if __name__ == "__main__":
