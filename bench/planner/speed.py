@@ -1,8 +1,11 @@
 """Planner cost: milliseconds per environment step with all test tasks' episodes in one batch.
 
 Usage: python bench/planner/speed.py RUN_DIR [--seed 0] [--steps 20] [--episodes-per-task 1]
-Times DDPM over all K steps and DDIM with 10 steps (each with the run's CFG, guide and
-candidate settings), on the same trained model and the same machine, and prints a table.
+       [--settings ddpm ddim:10 ddim:5:c2 dpm++2m:5] [--rounds 3] [--threads 1]
+Times each setting (solver[:steps][:cN], N candidate plans; default DDPM over all K steps and
+DDIM with 10 steps, each with the run's CFG and guide settings) on the same trained model, in
+turns over `--rounds` rounds so that a change in the machine's load reaches every setting alike,
+and prints a table with the median over rounds.
 """
 
 from __future__ import annotations
@@ -31,26 +34,50 @@ def time_planner(planner: Planner, n_envs: int, obs_dim: int, z_dim: int, steps:
     return 1000 * (time.perf_counter() - t0) / steps
 
 
+def parse_setting(text: str) -> dict:
+    """`solver[:steps][:cN]` -> PlannerConfig overrides (steps absent: all K; cN: N candidate plans)."""
+    solver, *rest = text.split(":")
+    if solver not in ("ddpm", "ddim", "dpm++2m"):
+        raise SystemExit(f"setting {text!r}: solver must be ddpm, ddim or dpm++2m")
+    out: dict = {"solver": solver, "sample_steps": None}
+    for part in rest:
+        if part.startswith("c") and part[1:].isdigit():
+            out["n_candidates"] = int(part[1:])
+        elif part.isdigit():
+            out["sample_steps"] = int(part)
+        else:
+            raise SystemExit(f"setting {text!r}: {part!r} is neither a step count nor cN (candidates)")
+    return out
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", type=Path)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=20, help="timed planner calls per setting and round")
     ap.add_argument("--episodes-per-task", type=int, default=1)
+    ap.add_argument("--settings", nargs="+", default=["ddpm", "ddim:10"], help="solver[:steps][:cN]")
+    ap.add_argument("--rounds", type=int, default=1, help="rounds of timing, the settings in turn within each")
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     run = RunDir(args.run)
     cfg = load_config(run)
     fam = family_of(cfg)
     n_envs = len(fam.test_tasks()) * args.episodes_per_task
     base = load_agent(cfg, run, args.seed, torch.device("cpu")).planner
+    configs = [dataclasses.replace(cfg.planner, **parse_setting(s)) for s in args.settings]
+    planners = [Planner(base.model, base.diffusion, base.norms, base.context, pc, fam.obs_dim, fam.act_dim) for pc in configs]
+    times: list[list[float]] = [[] for _ in planners]
+    for _ in range(args.rounds):
+        for i, p in enumerate(planners):
+            times[i].append(time_planner(p, n_envs, fam.obs_dim, cfg.context.z_dim, args.steps))
     rows = []
-    for solver, steps in (("ddpm", None), ("ddim", 10)):
-        pc = dataclasses.replace(cfg.planner, solver=solver, sample_steps=steps)
-        p = Planner(base.model, base.diffusion, base.norms, base.context, pc, fam.obs_dim, fam.act_dim)
-        ms = time_planner(p, n_envs, fam.obs_dim, cfg.context.z_dim, args.steps)
-        k = cfg.diffusion.n_steps if steps is None else steps
-        rows.append(f"| {solver} | {k} | {n_envs} | {pc.n_candidates} | {pc.omega} | {pc.guide_scale} | {ms:.1f} |")
-    print(f"torch threads {torch.get_num_threads()}, env {cfg.env}, run {args.run}")
+    for pc, ms in zip(configs, times):
+        k = cfg.diffusion.n_steps if pc.sample_steps is None else pc.sample_steps
+        rows.append(f"| {pc.solver} | {k} | {n_envs} | {pc.n_candidates} | {pc.omega} | {pc.guide_scale} | {np.median(ms):.1f} |")
+    print(f"torch threads {torch.get_num_threads()}, env {cfg.env}, run {args.run}, seed {args.seed}, median of {args.rounds} round(s)")
     print("| solver | denoising steps | parallel envs | candidates | omega | guide scale | ms per env step |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))
