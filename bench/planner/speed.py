@@ -2,7 +2,7 @@
 
 Usage: python bench/planner/speed.py RUN_DIR [--seed 0] [--steps 20] [--episodes-per-task 1]
        [--settings ddpm ddim:10 ddim:5:c2 dpm++2m:5] [--rounds 3] [--threads 1]
-Times each setting (solver[:steps][:cN], N candidate plans; default DDPM over all K steps and
+Times each setting (`metadiffuser bench`'s solver[:steps][:warmF][:noguide][:cN], N candidate plans; default DDPM over all K steps and
 DDIM with 10 steps, each with the run's CFG and guide settings) on the same trained model, in
 turns over `--rounds` rounds so that a change in the machine's load reaches every setting alike,
 and prints a table with the median over rounds.
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from metadiffuser.commands.bench import parse_setting
 from metadiffuser.methods.registry import load_agent
 from metadiffuser.planning.planner import Planner
 from metadiffuser.runs import RunDir, family_of, load_config
@@ -34,29 +35,13 @@ def time_planner(planner: Planner, n_envs: int, obs_dim: int, z_dim: int, steps:
     return 1000 * (time.perf_counter() - t0) / steps
 
 
-def parse_setting(text: str) -> dict:
-    """`solver[:steps][:cN]` -> PlannerConfig overrides (steps absent: all K; cN: N candidate plans)."""
-    solver, *rest = text.split(":")
-    if solver not in ("ddpm", "ddim", "dpm++2m"):
-        raise SystemExit(f"setting {text!r}: solver must be ddpm, ddim or dpm++2m")
-    out: dict = {"solver": solver, "sample_steps": None}
-    for part in rest:
-        if part.startswith("c") and part[1:].isdigit():
-            out["n_candidates"] = int(part[1:])
-        elif part.isdigit():
-            out["sample_steps"] = int(part)
-        else:
-            raise SystemExit(f"setting {text!r}: {part!r} is neither a step count nor cN (candidates)")
-    return out
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", type=Path)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=20, help="timed planner calls per setting and round")
     ap.add_argument("--episodes-per-task", type=int, default=1)
-    ap.add_argument("--settings", nargs="+", default=["ddpm", "ddim:10"], help="solver[:steps][:cN]")
+    ap.add_argument("--settings", nargs="+", default=["ddpm", "ddim:10"], help="solver[:steps][:warmF][:noguide][:cN], as `metadiffuser bench --settings`")
     ap.add_argument("--rounds", type=int, default=1, help="rounds of timing, the settings in turn within each")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     args = ap.parse_args()

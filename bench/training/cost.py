@@ -69,11 +69,12 @@ def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label
     return rows
 
 
-def previous_table(prefix: Path, keep_out: set[tuple[str, int]], given: set[str]) -> tuple[list[dict], list[str], str]:
+def previous_table(prefix: Path, keep_out: set[tuple[str, int]]) -> tuple[list[dict], list[str], str]:
     """Rows of an earlier table (PREFIX.csv) for the (recipe, seed) pairs not in `keep_out` (their runs
     may be gone: run directories do not always survive a change of machine, so a recipe's new seed
-    joins the seeds measured before), their settings rows from PREFIX.md for recipes not `given` now
+    joins the seeds measured before), their settings rows from PREFIX.md for recipes not measured now
     (marked as carried, against that table's preset or first recipe) and a line naming its command and code."""
+    given = {name for name, _ in keep_out}
     with open(prefix.with_suffix(".csv"), newline="") as fh:
         rows = [r for r in csv.DictReader(fh) if (r["recipe"], int(r["seed"])) not in keep_out]
     for r in rows:
@@ -158,7 +159,7 @@ def main() -> None:
     raw_flags = [*extra, "--eval.weights", "raw"]
     rows += [row for name in args.raw for row in recipe_rows(f"{name}-raw", runs[name], args.seeds, args.warm_starts, f"{args.label}-raw", raw_flags, args.steps, args.cached)]
     measured = {(r["recipe"], r["seed"]) for r in rows}
-    carried, carried_settings, carried_note = previous_table(args.previous, measured, {n for n, _ in measured}) if args.previous else ([], [], "")
+    carried, carried_settings, carried_note = previous_table(args.previous, measured) if args.previous else ([], [], "")
     rows += carried
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out.with_suffix(".csv"), "w", newline="") as fh:

@@ -36,7 +36,8 @@ from metadiffuser.runtime import Log, resolve_device, seed_everything, set_threa
 
 
 def parse_setting(text: str) -> dict:
-    """'ddim:10', 'dpm++2m:5', 'ddpm', 'ddim:10:warm0.3' or 'ddpm:noguide' -> planner overrides."""
+    """'ddim:10', 'dpm++2m:5', 'ddpm', 'ddim:10:warm0.3', 'ddpm:noguide' or 'ddim:5:c2' (2 candidate
+    plans) -> planner overrides."""
     parts = text.split(":")
     out: dict = {"solver": parts[0], "sample_steps": None, "replan_from": 0.0}
     for p in parts[1:]:
@@ -44,6 +45,8 @@ def parse_setting(text: str) -> dict:
             out["replan_from"] = float(p[4:])
         elif p == "noguide":
             out["guide_scale"] = 0.0
+        elif p.startswith("c") and p[1:].isdigit():
+            out["n_candidates"] = int(p[1:])
         elif p != "all":
             out["sample_steps"] = int(p)
     solver_options(PlannerConfig(**out))  # an unknown solver fails here, before any work
@@ -183,7 +186,7 @@ def main(argv: list[str]) -> int:
         "--settings",
         nargs="+",
         default=["ddpm", "ddim:10", "ddim:5", "dpm++2m:10", "dpm++2m:5", "ddim:10:warm0.3"],
-        help="solver[:steps][:warmF][:noguide] (F: re-plan from F*K, the previous plan re-noised; noguide: guide scale 0)",
+        help="solver[:steps][:warmF][:noguide][:cN] (F: re-plan from F*K, the previous plan re-noised; noguide: guide scale 0; N candidate plans)",
     )
     p.add_argument("--base", default=None, help="the setting speed-ups are relative to (default: the first)")
     p.add_argument("--seed", type=int, default=0)
