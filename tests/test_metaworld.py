@@ -32,6 +32,35 @@ def test_tasks_are_mls_goals_deterministic_and_disjoint():
     assert cfg.context.h == 10 and cfg.diffusion.horizon == 16 and cfg.data.episodes_per_task == 4
 
 
+def test_more_train_goals_extend_mls_own_and_keep_the_test_goals():
+    """data.train_tasks: ML1's 50 goals come first, the extra ones (further ML1 seeds) start the
+    object elsewhere, the test goals are unchanged and the data identity records the count."""
+    from dataclasses import replace
+
+    from metadiffuser.runs import family_of
+
+    base = get_family("metaworld-push")
+    cfg = make_config("metaworld-push", "cpu")
+    wide = family_of(replace(cfg, data=replace(cfg.data, train_tasks=120)))
+    train, test = wide.train_tasks(), wide.test_tasks()
+    assert len(train) == 120 and wide.n_tasks == 130
+    assert [t.params.tolist() for t in train[:50]] == [t.params.tolist() for t in base.train_tasks()]
+    assert [t.params.tolist() for t in test] == [t.params.tolist() for t in base.test_tasks()]
+    assert [t.index for t in test] == list(range(120, 130))
+    starts = np.stack([t.params[:3] for t in train])
+    assert len(np.unique(starts.round(6), axis=0)) == 120  # every goal starts the puck somewhere new
+    tests_starts = np.stack([t.params[:3] for t in test])
+    assert np.min(np.linalg.norm(starts[:, None] - tests_starts[None], axis=-1)) > 1e-4
+    env = wide.make_env(train[100])
+    env.reset(seed=0)
+    assert np.allclose(env.unwrapped._target_pos, train[100].params[-3:])
+    assert wide.describe()["train_goals"] == 120 and "train_goals" not in base.describe()
+    few = family_of(replace(cfg, data=replace(cfg.data, train_tasks=10)))
+    assert [t.params.tolist() for t in few.train_tasks()] == [t.params.tolist() for t in base.train_tasks()[:10]]
+    with pytest.raises(ValueError, match="Meta-World families"):
+        family_of(replace(make_config("point-robot", "quick"), data=replace(cfg.data, train_tasks=5)))
+
+
 def test_stored_observations_hide_the_goal_and_rewards_are_metaworlds():
     f = get_family("metaworld-push")
     task = f.test_tasks()[0]

@@ -29,6 +29,9 @@ class DataConfig:
     expert_noise: float = 0.0  # std of Gaussian noise on the expert's training-data actions
     expert_random_prob: float = 0.0  # chance per step that the expert's training data takes a uniform action
     experts_dir: str = ""  # MuJoCo families: folder of <env>/{expert,medium}.safetensors ("": the shipped ones)
+    # Meta-World: train on this many goals instead of ML1's 50 (0: ML1's own). Each ML1 goal fixes the
+    # object's start too, so more goals are the only way to show the planner more starts.
+    train_tasks: int = 0
     medium_target: float = 0.5  # medium return sits this far from random to expert
     seed: int = 12345  # collection seed (independent of the training seed)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 # Fields added after runs already existed, with the value that means "as before": at that value
 # they are left out of checkpoint hashes and stored settings, so older runs stay valid.
 LATE_FIELDS: dict[str, dict] = {
-    "data": {"experts_dir": ""},
+    "data": {"experts_dir": "", "train_tasks": 0},
     "context": {
         "encoder": "learned", "corro_negatives": 16, "corro_temperature": 0.1, "focal_beta": 1.0, "focal_power": 2.0, "focal_eps": 0.1,
         "reward_arch": "mlp", "hidden_obs": (), "corro_relabel": "task-model", "corro_anchor": "real", "corro_set_size": 1,

@@ -154,10 +154,13 @@ def load_config(run: RunDir) -> Config:
 
 
 def family_of(cfg: Config) -> TaskFamily:
-    """The config's task family, using `data.experts_dir` for its experts when one is given."""
+    """The config's task family, using `data.experts_dir` for its experts and `data.train_tasks`
+    train tasks when they are given."""
     family = get_family(cfg.env)
     if cfg.data.experts_dir:
         family.use_experts_from(Path(cfg.data.experts_dir))
+    if cfg.data.train_tasks:
+        family.use_train_tasks(cfg.data.train_tasks)
     return family
 
 

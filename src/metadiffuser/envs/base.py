@@ -111,6 +111,12 @@ class TaskFamily(abc.ABC):
         """Take the expert and medium policies from `folder` instead of the shipped ones."""
         raise ValueError(f"{self.name} has an analytic or scripted expert; data.experts_dir applies to the MuJoCo families")
 
+    def use_train_tasks(self, n: int) -> None:
+        """Train on `n` tasks instead of the family's own number (families with a fixed task pool)."""
+        raise ValueError(
+            f"{self.name} draws its train and test tasks from one seeded pool; data.train_tasks applies to the Meta-World families"
+        )
+
     def expert_action(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
         """The Oracle's action for observations [..., obs_dim] of the task with `params`."""
         raise NotImplementedError(f"{self.name} has no expert")

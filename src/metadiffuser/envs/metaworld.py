@@ -10,6 +10,11 @@ slot obs[36:39] zeroed, so the goal is hidden and must be inferred from rewards.
 last 500 steps (Meta-World truncates there); reward in [0, 10] per step, and each episode's
 success (the env's `info["success"]` at any step) is reported beside its return.
 
+`data.train_tasks` widens the training set beyond ML1's 50 goals. Each ML1 goal also fixes the
+object's start, so a planner trained on 50 goals has seen 50 starts; the extra goals are the train
+goals of ML1 benchmarks built with seeds `benchmark_seed + 1000 + k` (k = 0, 1, ...), which never
+meets ML1's test seed (`benchmark_seed + 1`), so train and test stay disjoint.
+
 A task's parameters are ML1's `rand_vec` (initial object position and goal, 6-D) followed by
 the env's resulting target position (3-D), which is what the scripted experts read: the
 expert sees the observation with the true target written into the goal slot, the stored data
@@ -31,6 +36,8 @@ GOAL_SLOT = slice(36, 39)
 # with the goal, but reach's reward and dynamics never read it: on reach it is a task label that
 # means nothing (docs/results/metaworld.md). On push and pick-place it is the thing the task moves.
 OBJECT_POS = (4, 5, 6, 22, 23, 24)
+ML1_GOALS = 50  # goals per ML1 benchmark and split
+EXTRA_SEED_OFFSET = 1000  # extra train goals come from ML1 benchmarks seeded benchmark_seed + 1000 + k
 ML1_NAMES = {"metaworld-reach": "reach-v3", "metaworld-push": "push-v3", "metaworld-pick-place": "pick-place-v3"}
 
 
@@ -44,24 +51,31 @@ def _require_metaworld():
     return metaworld
 
 
-@lru_cache(maxsize=8)
-def _benchmark(ml1_name: str, seed: int):
-    """(ML1 benchmark, train params [50, 9], test params [50, 9]); building ML1 takes seconds,
-    so one per (task name, seed) is kept for the process."""
-    ml1 = _require_metaworld().ML1(ml1_name, seed=seed)
+def _task_params(ml1, ml1_name: str, tasks) -> np.ndarray:
+    """[len(tasks), 9]: each ML1 task record's rand_vec and the env's resulting target."""
     env = ml1.train_classes[ml1_name]()
-
-    def params(tasks) -> np.ndarray:
-        rows = []
-        for t in tasks:
-            env.set_task(t)
-            env.reset(seed=0)
-            rows.append(np.concatenate([pickle.loads(t.data)["rand_vec"], env._target_pos]))  # ML1's own task records
-        return np.asarray(rows, dtype=np.float64)
-
-    out = ml1, params(ml1.train_tasks), params(ml1.test_tasks)
+    rows = []
+    for t in tasks:
+        env.set_task(t)
+        env.reset(seed=0)
+        rows.append(np.concatenate([pickle.loads(t.data)["rand_vec"], env._target_pos]))  # ML1's own task records
     env.close()
-    return out
+    return np.asarray(rows, dtype=np.float64)
+
+
+@lru_cache(maxsize=8)
+def _benchmark(ml1_name: str, seed: int, n_train: int = ML1_GOALS):
+    """(ML1 benchmark, train task records, train params [n_train, 9], test params [50, 9]);
+    building ML1 takes seconds, so one per (task name, seed, n_train) is kept for the process."""
+    make = _require_metaworld().ML1
+    ml1 = make(ml1_name, seed=seed)
+    records = list(ml1.train_tasks)
+    k = 0
+    while len(records) < n_train:
+        records += make(ml1_name, seed=seed + EXTRA_SEED_OFFSET + k).train_tasks
+        k += 1
+    records = records[:n_train]
+    return ml1, records, _task_params(ml1, ml1_name, records), _task_params(ml1, ml1_name, ml1.test_tasks)
 
 
 class MetaWorldTaskEnv(gym.Wrapper):
@@ -94,21 +108,28 @@ class MetaWorldFamily(TaskFamily):
             raise ValueError(f"unknown Meta-World family {name!r}; known: {', '.join(ML1_NAMES)}")
         self.name, self.ml1_name, self.task_seed, self.n_test = name, ML1_NAMES[name], benchmark_seed, n_test
         self.task_irrelevant_obs = OBJECT_POS if name == "metaworld-reach" else ()
+        self.n_train = ML1_GOALS
         self._policy = None
+
+    def use_train_tasks(self, n: int) -> None:
+        """Train on `n` goals: ML1's first `n`, or its 50 and goals from further ML1 seeds."""
+        if n < 1:
+            raise ValueError(f"data.train_tasks must be >= 1 (0: ML1's {ML1_GOALS}), got {n}")
+        self.n_train = n
 
     @property
     def _data(self):
-        return _benchmark(self.ml1_name, self.task_seed)
+        return _benchmark(self.ml1_name, self.task_seed, self.n_train)
 
     @property
     def n_tasks(self) -> int:  # type: ignore[override]
-        return len(self._data[1]) + self.n_test
+        return self.n_train + self.n_test
 
     def _sample_params(self, n: int, rng: np.random.Generator) -> np.ndarray:
         raise NotImplementedError("Meta-World tasks are ML1's fixed goals: use train_tasks() / test_tasks()")
 
     def _split(self) -> tuple[list[Task], list[Task]]:
-        _, train, test = self._data
+        _, _, train, test = self._data
         train_tasks = [Task(self.name, i, p) for i, p in enumerate(train)]
         test_tasks = [Task(self.name, len(train) + j, p) for j, p in enumerate(test[: self.n_test])]
         return train_tasks, test_tasks
@@ -121,10 +142,10 @@ class MetaWorldFamily(TaskFamily):
         raise NotImplementedError("Meta-World tasks are ML1's fixed goals: use train_tasks() / test_tasks()")
 
     def _ml1_task(self, task: Task):
-        ml1, train, _ = self._data
-        if task.index < len(train):
-            return ml1.train_tasks[task.index]
-        return ml1.test_tasks[task.index - len(train)]
+        ml1, records, _, _ = self._data
+        if task.index < len(records):
+            return records[task.index]
+        return ml1.test_tasks[task.index - len(records)]
 
     def make_env(self, task: Task) -> gym.Env:
         ml1 = self._data[0]
@@ -158,4 +179,7 @@ class MetaWorldFamily(TaskFamily):
         return float(np.asarray(params).reshape(-1)[-3])  # target x
 
     def describe(self) -> dict:
-        return {**super().describe(), "ml1": self.ml1_name, "benchmark_seed": self.task_seed}
+        out = {**super().describe(), "ml1": self.ml1_name, "benchmark_seed": self.task_seed}
+        if self.n_train != ML1_GOALS:  # left out at ML1's own count, so data collected before stay valid
+            out["train_goals"] = self.n_train
+        return out
