@@ -51,15 +51,13 @@ def _require_metaworld():
     return metaworld
 
 
-def _task_params(ml1, ml1_name: str, tasks) -> np.ndarray:
-    """[len(tasks), 9]: each ML1 task record's rand_vec and the env's resulting target."""
-    env = ml1.train_classes[ml1_name]()
+def _task_params(env, tasks) -> np.ndarray:
+    """[len(tasks), 9]: each ML1 task record's rand_vec and the resulting target of `env`."""
     rows = []
     for t in tasks:
         env.set_task(t)
         env.reset(seed=0)
         rows.append(np.concatenate([pickle.loads(t.data)["rand_vec"], env._target_pos]))  # ML1's own task records
-    env.close()
     return np.asarray(rows, dtype=np.float64)
 
 
@@ -75,7 +73,10 @@ def _benchmark(ml1_name: str, seed: int, n_train: int = ML1_GOALS):
         records += make(ml1_name, seed=seed + EXTRA_SEED_OFFSET + k).train_tasks
         k += 1
     records = records[:n_train]
-    return ml1, records, _task_params(ml1, ml1_name, records), _task_params(ml1, ml1_name, ml1.test_tasks)
+    env = ml1.train_classes[ml1_name]()
+    out = ml1, records, _task_params(env, records), _task_params(env, ml1.test_tasks)
+    env.close()
+    return out
 
 
 class MetaWorldTaskEnv(gym.Wrapper):
