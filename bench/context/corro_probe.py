@@ -75,7 +75,7 @@ class Relabeller:
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-        self.model, self.final_loss = model.eval(), float(loss)
+        self.model, self.final_loss = model.eval(), float(loss.detach())
 
     def _simulate(self, family, tasks) -> torch.Tensor:
         """[N, T, D] normalised: every pooled row's (s, a) with the (r, s') of each training task,
@@ -165,7 +165,7 @@ def predict(W: np.ndarray, Z: np.ndarray) -> np.ndarray:
     return np.concatenate([Z, np.ones((len(Z), 1))], 1) @ W
 
 
-def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], Y: np.ndarray, Yt: np.ndarray, window: int, rng) -> dict[str, float]:
+def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], Y: np.ndarray, Yt: np.ndarray, window: int, rng, lam: float = 1e-3) -> dict[str, float]:
     """Probes of the mean embedding: over all of a task's rows, leave one training task out (with
     its baseline: the other tasks' mean), and the same fit applied to the test tasks; over windows
     of `window` rows (as a context sees them), fit on the training tasks' windows and applied to
@@ -178,7 +178,7 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
     loo, guess = [], []
     for i in range(len(Z) if len(Z) > 2 else 0):
         keep = np.arange(len(Z)) != i
-        loo.append(np.linalg.norm(predict(ridge(Z[keep], Y[keep]), Z[i : i + 1])[0] - Y[i]))
+        loo.append(np.linalg.norm(predict(ridge(Z[keep], Y[keep], lam), Z[i : i + 1])[0] - Y[i]))
         guess.append(np.linalg.norm(Y[keep].mean(0) - Y[i]))
 
     def windows(es: list[torch.Tensor], ys: np.ndarray, n: int = 50) -> tuple[np.ndarray, np.ndarray]:
@@ -195,8 +195,8 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
     return {
         "loo_error": float(np.mean(loo)) if loo else float("nan"),
         "guess_error": float(np.mean(guess)) if guess else float("nan"),
-        "test_error": float(np.linalg.norm(predict(ridge(Z, Y), Zt) - Yt, axis=1).mean()),
-        "window_error": float(np.linalg.norm(predict(ridge(Zw, Yw), Ztw) - Ytw, axis=1).mean()),
+        "test_error": float(np.linalg.norm(predict(ridge(Z, Y, lam), Zt) - Yt, axis=1).mean()),
+        "window_error": float(np.linalg.norm(predict(ridge(Zw, Yw, lam), Ztw) - Ytw, axis=1).mean()),
         "window_guess": float(np.linalg.norm(Y.mean(0) - Ytw, axis=1).mean()),
         "spread_ratio": float(np.linalg.norm(Z - Z.mean(0), axis=1).mean()) / max(within, 1e-12),
         "window_task_acc": float(torch.cat(hits).float().mean()),
@@ -204,14 +204,15 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
     }
 
 
-COLUMN_DEFAULTS = {"input": "transition", "center": "False", "negatives_of": "anchor"}  # columns added later, as the rows before them ran
+COLUMN_DEFAULTS = {"input": "transition", "center": "False", "negatives_of": "anchor", "ridge_lam": "0.001"}  # columns added later, as the rows before them ran
 
 
 def _cell(column: str, value: str | None) -> str:
     if not value or value == "nan":
         return "-"
-    if column.endswith(("error", "guess", "ratio", "loss", "acc")):
-        return f"{float(value):.3f}"
+    if column.endswith(("error", "guess", "ratio", "loss", "acc")):  # small errors keep two significant digits
+        v = float(value)
+        return f"{v:.2g}" if 0 < abs(v) < 0.01 else f"{v:.3f}"
     return f"{float(value):.0f}" if column == "seconds" else value
 
 
@@ -227,6 +228,7 @@ def markdown(path: Path) -> str:
         r = {**COLUMN_DEFAULTS, **{k: v for k, v in r.items() if v}}
         other = [f"{k} {r[k]}" for k, v in usual.items() if r.get(k) and float(r[k]) != v] + (["centered"] if r["center"] == "True" else [])
         other += ["negatives of the positive"] if r["negatives_of"] == "positive" else []
+        other += [f"probe ridge {r['ridge_lam']}"] if float(r["ridge_lam"]) != 1e-3 else []
         r["other"] = ", ".join(other) or "-"
         cells = [r.get(c, "") for c in cols]
         out.append("| " + " | ".join(_cell(c, v) for c, v in zip(cols, cells)) + " |")
@@ -256,6 +258,7 @@ def main() -> None:
     ap.add_argument("--center", action="store_true", help="take a running mean off the embeddings before the L2 normalisation")
     ap.add_argument("--probe-rows", type=int, default=2000, help="transitions per task the probe averages")
     ap.add_argument("--probe-window", type=int, default=8, help="transitions per window of the window probe")
+    ap.add_argument("--ridge-lam", type=float, default=1e-3, help="the probes' ridge penalty (with two training tasks it sets the test error of unit-sphere embeddings)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--csv", type=Path, default=None, help="append one row of settings and results here")
     args = ap.parse_args()
@@ -360,7 +363,7 @@ def main() -> None:
         return out
 
     Y, Yt = np.stack([t.params for t in train]), np.stack([t.params for t in test])
-    res = probe(embed, probe_rows(train, "expert"), probe_rows(test, "expert"), Y, Yt, args.probe_window, rng)
+    res = probe(embed, probe_rows(train, "expert"), probe_rows(test, "expert"), Y, Yt, args.probe_window, rng, args.ridge_lam)
     res.update(final_loss=float(loss.detach()), seconds=time.time() - t0, relabel_seconds=relabel_seconds)
     chance = math.log(n + 1) if relabel is not None else float("nan")
     settings = {
@@ -380,6 +383,7 @@ def main() -> None:
         "center": args.center,
         "negatives_of": args.negatives_of,
         "seed": args.seed,
+        "ridge_lam": args.ridge_lam,
     }
     print(" ".join(f"{k}={v}" for k, v in settings.items()))
     print(
