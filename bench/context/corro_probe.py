@@ -156,7 +156,10 @@ def centered(enc: CorroEncoder, momentum: float = 0.01):
     return embed
 
 
-def ridge(Z: np.ndarray, Y: np.ndarray, lam: float = 1e-3) -> np.ndarray:
+RIDGE_LAM = 1e-3  # the probes' ridge penalty unless --ridge-lam says otherwise
+
+
+def ridge(Z: np.ndarray, Y: np.ndarray, lam: float = RIDGE_LAM) -> np.ndarray:
     Zb = np.concatenate([Z, np.ones((len(Z), 1))], 1)
     return np.linalg.solve(Zb.T @ Zb + lam * np.eye(Zb.shape[1]), Zb.T @ Y)
 
@@ -165,7 +168,7 @@ def predict(W: np.ndarray, Z: np.ndarray) -> np.ndarray:
     return np.concatenate([Z, np.ones((len(Z), 1))], 1) @ W
 
 
-def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], Y: np.ndarray, Yt: np.ndarray, window: int, rng, lam: float = 1e-3) -> dict[str, float]:
+def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], Y: np.ndarray, Yt: np.ndarray, window: int, rng, lam: float = RIDGE_LAM) -> dict[str, float]:
     """Probes of the mean embedding: over all of a task's rows, leave one training task out (with
     its baseline: the other tasks' mean), and the same fit applied to the test tasks; over windows
     of `window` rows (as a context sees them), fit on the training tasks' windows and applied to
@@ -204,7 +207,7 @@ def probe(embed, train_rows: list[torch.Tensor], test_rows: list[torch.Tensor], 
     }
 
 
-COLUMN_DEFAULTS = {"input": "transition", "center": "False", "negatives_of": "anchor", "ridge_lam": "0.001"}  # columns added later, as the rows before them ran
+COLUMN_DEFAULTS = {"input": "transition", "center": "False", "negatives_of": "anchor", "ridge_lam": str(RIDGE_LAM)}  # columns added later, as the rows before them ran
 
 
 def _cell(column: str, value: str | None) -> str:
@@ -223,12 +226,11 @@ def markdown(path: Path) -> str:
     cols = ["env", "method", "relabel", "anchor", "set_size", "input", "qualities", "steps", "other", "seed"]
     cols += ["loo_error", "guess_error", "test_error", "window_error", "window_guess", "spread_ratio", "window_task_acc", "final_loss", "seconds"]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    usual = {"temperature": 0.1, "negatives": 16, "lr": 3e-4, "hidden": 128, "z_dim": 64}  # the defaults at our run settings
+    usual = {"temperature": 0.1, "negatives": 16, "lr": 3e-4, "hidden": 128, "z_dim": 64, "ridge_lam": RIDGE_LAM}  # the defaults at our run settings
     for r in rows:
         r = {**COLUMN_DEFAULTS, **{k: v for k, v in r.items() if v}}
         other = [f"{k} {r[k]}" for k, v in usual.items() if r.get(k) and float(r[k]) != v] + (["centered"] if r["center"] == "True" else [])
         other += ["negatives of the positive"] if r["negatives_of"] == "positive" else []
-        other += [f"probe ridge {r['ridge_lam']}"] if float(r["ridge_lam"]) != 1e-3 else []
         r["other"] = ", ".join(other) or "-"
         cells = [r.get(c, "") for c in cols]
         out.append("| " + " | ".join(_cell(c, v) for c, v in zip(cols, cells)) + " |")
@@ -258,7 +260,7 @@ def main() -> None:
     ap.add_argument("--center", action="store_true", help="take a running mean off the embeddings before the L2 normalisation")
     ap.add_argument("--probe-rows", type=int, default=2000, help="transitions per task the probe averages")
     ap.add_argument("--probe-window", type=int, default=8, help="transitions per window of the window probe")
-    ap.add_argument("--ridge-lam", type=float, default=1e-3, help="the probes' ridge penalty (with two training tasks it sets the test error of unit-sphere embeddings)")
+    ap.add_argument("--ridge-lam", type=float, default=RIDGE_LAM, help="the probes' ridge penalty (with two training tasks it sets the test error of unit-sphere embeddings)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--csv", type=Path, default=None, help="append one row of settings and results here")
     args = ap.parse_args()
