@@ -99,3 +99,18 @@ def test_raw_weights_take_the_planners_prefix():
     assert planning_weights(tensors, "raw", Path("x")) == {"ema.w": two, "norm.obs.mean": three}
     with pytest.raises(ValueError, match="holds no raw weights"):
         planning_weights({"ema.w": one}, "raw", Path("x"))
+
+
+def test_a_snapshot_counts_as_evaluated_only_for_the_seeds_its_results_hold(tmp_path):
+    """The training-cost benchmark's --cached reads snapshots back per seed: the shared tag holds the first
+    seed evaluated under it, so another seed's snapshot at that step is not evaluated yet."""
+    import json
+
+    from metadiffuser.diagnostics import snapshot_records
+
+    (tmp_path / "results-step500-ddim10.json").write_text(json.dumps([{"seed": 0, "mean_return": 1.0}]))
+    assert snapshot_records(tmp_path, 0, 500, "ddim10") == [{"seed": 0, "mean_return": 1.0}]
+    assert snapshot_records(tmp_path, 1, 500, "ddim10") == []
+    assert snapshot_records(tmp_path, 0, 500, "") == [] and snapshot_records(tmp_path, 0, 1000, "ddim10") == []
+    (tmp_path / "results-step500-ddim10-seed1.json").write_text(json.dumps([{"seed": 1, "mean_return": 2.0}]))
+    assert snapshot_records(tmp_path, 1, 500, "ddim10") == [{"seed": 1, "mean_return": 2.0}]

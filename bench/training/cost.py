@@ -29,7 +29,7 @@ import numpy as np
 
 from metadiffuser.checkpoint import atomic_write_text, read_meta
 from metadiffuser.config import Config
-from metadiffuser.diagnostics import evaluate_snapshot
+from metadiffuser.diagnostics import evaluate_snapshot, snapshot_records
 from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.presets import make_config
 from metadiffuser.provenance import code_revision
@@ -45,9 +45,9 @@ def core_seconds(run: RunDir, seed: int, step: int, threads: int) -> float:
 
 
 def evaluated(run: RunDir, seed: int, step: int, label: str) -> bool:
-    """Whether the step's snapshot of `seed` has a tagged evaluation already (evaluate_snapshot's tags)."""
-    base = f"step{step}" + (f"-{label}" if label else "")
-    return any((run.root / f"results-{tag}.json").exists() for tag in (base, f"{base}-seed{seed}"))
+    """Whether the step's snapshot of `seed` itself has a tagged evaluation already (not another seed's
+    under the shared tag)."""
+    return bool(snapshot_records(run.root, seed, step, label))
 
 
 def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label: str, extra: list[str], only: list[int] | None = None, cached: bool = False) -> list[dict]:

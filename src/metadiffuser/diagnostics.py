@@ -98,17 +98,28 @@ def warm_start_states(run, family, agent, per_task: int) -> tuple[np.ndarray, to
     return obs, z
 
 
-def evaluate_snapshot(run: Path, seed: int, step: int, warm: list[str], label: str, extra: list[str]) -> tuple[list[dict], float | None]:
-    """The records of one snapshot's evaluation of `seed`, and its wall time when it ran now (None: read back).
-    A results file is read back only for the records of this seed: `step<N>[-<label>]` holds the seed first
-    evaluated under it, other seeds go to `step<N>[-<label>]-seed<S>` (one tag per seed, so none overwrites another)."""
+def snapshot_records(run: Path, seed: int, step: int, label: str) -> list[dict]:
+    """The stored evaluation records of `seed`'s snapshot at `step` (empty: not evaluated yet).
+    `step<N>[-<label>]` holds the seed first evaluated under it, other seeds go to
+    `step<N>[-<label>]-seed<S>` (one tag per seed, so none overwrites another); a file is read only
+    for this seed's records, so another seed's evaluation under the shared tag does not count."""
     base = f"step{step}" + (f"-{label}" if label else "")
     for tag in (base, f"{base}-seed{seed}"):
         path = run / f"results-{tag}.json"
         if path.exists():
             mine = [r for r in json.loads(path.read_text()) if r.get("seed") == seed]
             if mine:
-                return mine, None
+                return mine
+    return []
+
+
+def evaluate_snapshot(run: Path, seed: int, step: int, warm: list[str], label: str, extra: list[str]) -> tuple[list[dict], float | None]:
+    """The records of one snapshot's evaluation of `seed`, and its wall time when it ran now (None: read
+    back through `snapshot_records`)."""
+    mine = snapshot_records(run, seed, step, label)
+    if mine:
+        return mine, None
+    base = f"step{step}" + (f"-{label}" if label else "")
     tag = base if not (run / f"results-{base}.json").exists() else f"{base}-seed{seed}"
     results = run / f"results-{tag}.json"
     t0 = time.time()
