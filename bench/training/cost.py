@@ -44,12 +44,6 @@ def core_seconds(run: RunDir, seed: int, step: int, threads: int) -> float:
     return float(read_meta(run.snapshot(seed, "diffusion", step))["train_seconds"]) * threads
 
 
-def evaluated(run: RunDir, seed: int, step: int, label: str) -> bool:
-    """Whether the step's snapshot of `seed` itself has a tagged evaluation already (not another seed's
-    under the shared tag)."""
-    return bool(snapshot_records(run.root, seed, step, label))
-
-
 def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label: str, extra: list[str], only: list[int] | None = None, cached: bool = False) -> list[dict]:
     rows = []
     threads = load_config(run).threads or os.cpu_count() or 1
@@ -57,7 +51,7 @@ def recipe_rows(name: str, run: RunDir, seeds: list[int], warm: list[str], label
     if not trained:
         raise SystemExit(f"recipe {name}: no snapshots for seeds {seeds} in {run.root}; train it with --snapshot-every N")
     for seed in trained:  # a recipe may have fewer seeds than asked for: the table's seed column says which
-        for step in [s for s in run.snapshots(seed, "diffusion") if (not only or s in only) and (not cached or evaluated(run, seed, s, label))]:
+        for step in [s for s in run.snapshots(seed, "diffusion") if (not only or s in only) and (not cached or snapshot_records(run.root, seed, s, label))]:
             records, _ = evaluate_snapshot(run.root, seed, step, warm, label, extra)
             secs = core_seconds(run, seed, step, threads)
             for r in records:

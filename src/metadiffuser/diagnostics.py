@@ -98,12 +98,17 @@ def warm_start_states(run, family, agent, per_task: int) -> tuple[np.ndarray, to
     return obs, z
 
 
+def snapshot_tag(step: int, label: str) -> str:
+    """The evaluation tag of the snapshot at `step`, with the label of its planner flags."""
+    return f"step{step}" + (f"-{label}" if label else "")
+
+
 def snapshot_records(run: Path, seed: int, step: int, label: str) -> list[dict]:
     """The stored evaluation records of `seed`'s snapshot at `step` (empty: not evaluated yet).
     `step<N>[-<label>]` holds the seed first evaluated under it, other seeds go to
     `step<N>[-<label>]-seed<S>` (one tag per seed, so none overwrites another); a file is read only
     for this seed's records, so another seed's evaluation under the shared tag does not count."""
-    base = f"step{step}" + (f"-{label}" if label else "")
+    base = snapshot_tag(step, label)
     for tag in (base, f"{base}-seed{seed}"):
         path = run / f"results-{tag}.json"
         if path.exists():
@@ -119,7 +124,7 @@ def evaluate_snapshot(run: Path, seed: int, step: int, warm: list[str], label: s
     mine = snapshot_records(run, seed, step, label)
     if mine:
         return mine, None
-    base = f"step{step}" + (f"-{label}" if label else "")
+    base = snapshot_tag(step, label)
     tag = base if not (run / f"results-{base}.json").exists() else f"{base}-seed{seed}"
     results = run / f"results-{tag}.json"
     t0 = time.time()
