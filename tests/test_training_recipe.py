@@ -78,7 +78,7 @@ def test_step_weights_scale_each_sample_by_its_drawn_step():
 
 
 def test_recipe_fields_at_their_neutral_values_leave_old_hashes_alone():
-    cfg = make_config("cheetah-vel", "cpu")
+    cfg = make_config("ant-dir", "cpu")
     same = with_overrides(cfg, {"diffusion.lr_schedule": "constant", "diffusion.loss_weighting": "uniform"})
     assert same.section_hash("diffusion") == cfg.section_hash("diffusion")
     assert "lr_schedule" not in cfg.section("diffusion")
@@ -114,3 +114,23 @@ def test_a_snapshot_counts_as_evaluated_only_for_the_seeds_its_results_hold(tmp_
     assert snapshot_records(tmp_path, 0, 500, "") == [] and snapshot_records(tmp_path, 0, 1000, "ddim10") == []
     (tmp_path / "results-step500-ddim10-seed1.json").write_text(json.dumps([{"seed": 1, "mean_return": 2.0}]))
     assert snapshot_records(tmp_path, 1, 500, "ddim10") == [{"seed": 1, "mean_return": 2.0}]
+
+
+@pytest.mark.parametrize("env", ["cheetah-vel", "cheetah-dir"])
+def test_sixteen_step_mujoco_plans_take_the_short_plan_recipe(env):
+    d = make_config(env, "cpu").diffusion
+    assert d.horizon == 16
+    assert (d.dim_mults, d.steps, d.lr, d.lr_schedule, d.warmup_steps) == ((1, 2), 20_000, 1e-3, "cosine", 500)
+
+
+@pytest.mark.parametrize("env", ["ant-dir", "hopper-param", "walker-param"])
+def test_longer_mujoco_plans_keep_the_three_level_constant_rate_recipe(env):
+    d = make_config(env, "cpu").diffusion
+    assert d.horizon == 32
+    assert (d.dim_mults, d.steps, d.lr, d.lr_schedule) == ((1, 2, 4), 30_000, 5e-4, "constant")
+
+
+def test_the_short_plan_recipe_leaves_point_robot_and_metaworld_alone():
+    assert make_config("point-robot", "cpu").diffusion.lr_schedule == "constant"
+    mw = make_config("metaworld-push", "cpu").diffusion
+    assert (mw.dim_mults, mw.lr_schedule) == ((1, 2, 4), "constant")

@@ -77,8 +77,8 @@ class ContextConfig:
     reward_arch: Literal["mlp", "unet"] = "mlp"
     # encoder = focal (and the FOCAL agent): the distance metric loss beta / (||z_i - z_j||^power + eps)
     focal_beta: float = 1.0
-    focal_power: float = 2.0
-    focal_eps: float = 0.1
+    focal_power: float = 2.0  # the power of the distance in FOCAL's loss for different tasks
+    focal_eps: float = 0.1  # the epsilon in its denominator
     # observation dimensions the encoder E does not see (zeroed in s and s' of its windows; R and P still
     # see them): a task-varying observation that does not define the task, e.g. Meta-World reach's
     # resting puck (4 5 6 22 23 24), otherwise lets E name training tasks by it (docs/results/metaworld.md)
@@ -101,23 +101,23 @@ class DiffusionConfig:
     # the learning rate over the run: constant, or a linear warm-up over `warmup_steps` then a cosine
     # decay to `lr_final` x lr at the last step (short runs end on small steps instead of mid-noise)
     lr_schedule: Literal["constant", "cosine"] = "constant"
-    warmup_steps: int = 0
-    lr_final: float = 0.1
+    warmup_steps: int = 0  # steps of linear warm-up (cosine schedule)
+    lr_final: float = 0.1  # the cosine schedule's last learning rate, as a fraction of lr
     # weight of each diffusion step k in the loss: uniform (Diffuser's), or min-SNR-gamma (Hang et al.
     # 2023: min(SNR_k, gamma), so the near-clean steps stop dominating), normalised to at most 1
     loss_weighting: Literal["uniform", "min_snr"] = "uniform"
-    snr_gamma: float = 5.0
-    ema_decay: float = 0.995
-    ema_every: int = 10
-    ema_start: int = 500
+    snr_gamma: float = 5.0  # gamma of min-SNR-gamma (with loss_weighting min_snr only)
+    ema_decay: float = 0.995  # the planner plans with an EMA of the trained weights, of this decay
+    ema_every: int = 10  # steps between EMA updates
+    ema_start: int = 500  # until this step the EMA copies the weights instead of averaging them
     z_bank: int = 64  # contexts per train task, each from a random set of windows, to condition on
     z_windows: int = 8  # windows per bank context
     # the plan generator: the conditional diffusion model, or the paper's CVAE-Planner baseline
     # (same windows, z bank, batch, steps and lr; the fields below apply to it only)
     generator: Literal["diffusion", "cvae"] = "diffusion"
-    cvae_latent: int = 16
-    cvae_hidden: int = 256
-    cvae_kl_weight: float = 0.1
+    cvae_latent: int = 16  # CVAE-Planner's latent size
+    cvae_hidden: int = 256  # CVAE-Planner's hidden width
+    cvae_kl_weight: float = 0.1  # CVAE-Planner's KL weight
 
 
 @dataclass(frozen=True)
@@ -204,7 +204,7 @@ class Config:
     # planner: MetaDiffuser and its ablations / generators; prompt-dt: the Prompt-DT baseline;
     # focal / corro: the TD-learning baselines (BRAC on FOCAL's or CORRO's task encoder)
     agent: Literal["planner", "prompt-dt", "focal", "corro"] = "planner"
-    seeds: tuple[int, ...] = (0,)
+    seeds: tuple[int, ...] = (0,)  # each seed trains and evaluates its own models on the shared data
     device: str = "cpu"  # "cpu", "cuda", "cuda:1", ... or "auto"
     threads: int = 0  # torch CPU threads (0: torch's default)
     workers: int = 1  # processes that collect datasets side by side (the data do not depend on it)

@@ -104,8 +104,8 @@ QUICK_MANY_TASKS = {"data.episodes_per_task": 1}  # Meta-World's 50 training goa
 
 # MuJoCo families on 2 CPU cores: 200-step episodes and 16-32-step plans need a deeper U-Net (three
 # levels) and more steps than Point-Robot, and fewer episodes per task. Cost on one of this machine's
-# cores (docs/results/ant-dir.md, docs/results/cheetah-vel.md): Cheetah-Vel (H = 16) ~80 min per seed,
-# Ant-Dir (H = 32) ~3.5 h (collect 9 min once per family, pretrain 12, diffusion 30k steps 2.1 h at
+# cores (docs/results/ant-dir.md, docs/results/cheetah-vel.md): Cheetah-Vel (H = 16, SHORT_PLAN_CPU
+# below) ~35 min per seed, Ant-Dir (H = 32) ~3.5 h (collect 9 min once per family, pretrain 12, diffusion 30k steps 2.1 h at
 # 4-6 steps/s, evaluation ~23 min per warm start with DDPM, ~11 with DDIM 10 steps).
 MUJOCO_CPU = {
     "data.episodes_per_task": 20,
@@ -130,6 +130,20 @@ MUJOCO_CPU = {
     "planner.sample_steps": 10,
 }
 FEW_TASKS_CPU = {"data.episodes_per_task": 100}  # Cheetah-Dir's two tasks
+# MuJoCo families that plan 16 steps ahead (Cheetah-Vel, Cheetah-Dir): a two-level U-Net (a third level
+# would work on windows of 4 steps) at twice the learning rate, warmed up over 500 steps and decayed along a
+# cosine to 0.1x at its last step, for 20k steps. On Cheetah-Vel it ends at -42.1 +- 1.6 over 3 seeds in
+# 790-890 core-seconds per seed, against the three-level 30k-step recipe's -40.7 in ~4450: a fifth of the
+# cost for ~1.4 of return (docs/results/training-cost.md). At H = 32 (Ant-Dir) the same schedule trails the
+# constant rate at equal core-time, so the longer plans keep MUJOCO_CPU's recipe.
+SHORT_PLAN_CPU = {
+    "diffusion.dim_mults": (1, 2),
+    "diffusion.steps": 20_000,
+    "diffusion.lr": 1e-3,
+    "diffusion.lr_schedule": "cosine",
+    "diffusion.warmup_steps": 500,
+}
+SHORT_PLAN_HORIZON = 16  # plans this short or shorter take SHORT_PLAN_CPU on the MuJoCo families
 # Meta-World ML1 on 2 CPU cores: 500-step episodes of a 39-D robot, 50 train goals. Few episodes per
 # goal (4 per quality; the scripted expert with 0.1 action noise), 2 test episodes per goal, half the
 # MuJoCo preset's training steps (the 39-D robot's plans cost ~1.6x a Cheetah's per step); collect ~7
@@ -220,7 +234,8 @@ def _suite_layers(env: str, family: TaskFamily, preset: str) -> list[dict]:
         if family.suite == "metaworld":
             return [METAWORLD_CPU, *paper_settings]
         if family.suite == "mujoco":
-            return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + paper_settings
+            short = [SHORT_PLAN_CPU] if fs is not None and fs.horizon <= SHORT_PLAN_HORIZON else []
+            return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + paper_settings + short
         return analytic  # Point-Robot: the schema's defaults plus diverse expert data
     return [PAPER] + analytic + ([PAPER_MUJOCO] if family.suite == "mujoco" else []) + paper_settings + [PAPER_TD.get(env, {})]
 
