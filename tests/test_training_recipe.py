@@ -134,3 +134,35 @@ def test_the_short_plan_recipe_leaves_point_robot_and_metaworld_alone():
     assert make_config("point-robot", "cpu").diffusion.lr_schedule == "constant"
     mw = make_config("metaworld-push", "cpu").diffusion
     assert (mw.dim_mults, mw.lr_schedule) == ((1, 2, 4), "constant")
+
+
+class _Scalars:
+    """A stand-in TensorBoard writer that keeps what a training loop logs."""
+
+    def __init__(self):
+        self.values: dict[str, list[tuple[int, float]]] = {}
+
+    def add_scalar(self, tag, value, step):
+        self.values.setdefault(tag, []).append((step, float(value)))
+
+
+def test_the_cvae_planner_follows_the_diffusion_models_learning_rate_schedule():
+    """CVAE-Planner trains on the diffusion config's batch, steps and lr, so a cosine preset must
+    reach its generator too: warm-up from lr / warmup_steps, the peak, then lr_final x lr."""
+    import numpy as np
+
+    from metadiffuser.baselines.cvae import train_cvae
+    from metadiffuser.data.prepare import Ragged
+    from metadiffuser.resume import TrainRuntime
+
+    rng = np.random.default_rng(0)
+    plans = Ragged.from_list([rng.standard_normal((20, 4, 4)).astype(np.float32) for _ in range(2)])
+    d = replace(make_config("point-robot", "quick").diffusion, horizon=4, steps=40, batch_size=8, lr=2e-3, generator="cvae", cvae_hidden=16)
+    d = replace(d, lr_schedule="cosine", warmup_steps=4, lr_final=0.1)
+    writer = _Scalars()
+    train_cvae(d, plans, torch.zeros(2, 3, 8), 2, 2, TrainRuntime(torch.Generator().manual_seed(0), torch.device("cpu"), writer=writer, progress=False))
+    lrs = dict(writer.values["cvae/lr"])
+    assert lrs, "the CVAE logged no learning rate"
+    for step, lr in lrs.items():
+        assert lr == pytest.approx(learning_rate(d, step))
+    assert lrs[max(lrs)] == pytest.approx(2e-4, rel=0.05)

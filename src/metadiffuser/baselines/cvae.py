@@ -18,7 +18,7 @@ from metadiffuser.data.normalizer import TrajectoryNormalizers
 from metadiffuser.data.prepare import Ragged
 from metadiffuser.diffusion.guidance import return_guide
 from metadiffuser.diffusion.solvers import randn_on
-from metadiffuser.diffusion.train import loss_weights
+from metadiffuser.diffusion.train import apply_learning_rate, learning_rate, loss_weights
 from metadiffuser.nn.mlp import MLP
 from metadiffuser.resume import TrainRuntime
 
@@ -70,7 +70,8 @@ def train_cvae(
     act_dim: int,
     rt: TrainRuntime,
 ) -> PlanCVAE:
-    """The CVAE on the same plan windows and z bank as the diffusion model (same batch, steps, lr)."""
+    """The CVAE on the same plan windows and z bank as the diffusion model (same batch, steps, lr and
+    learning-rate schedule)."""
     generator, device = rt.generator, rt.device
     n_tasks, n_bank, z_dim = z_bank.shape
     model = PlanCVAE(cfg.horizon, obs_dim, act_dim, z_dim, cfg.cvae_latent, cfg.cvae_hidden).to(device)
@@ -78,6 +79,7 @@ def train_cvae(
     w = loss_weights(cfg.horizon, obs_dim, act_dim, cfg.action_weight).to(device)
     w[0, :obs_dim] = 0  # s_0 is given, not generated
     weights = w
+    learning_rate(cfg, 0)  # a bad schedule fails before training starts
     z_bank = z_bank.to(device)
     state = rt.state({"model": model}, {"opt": opt})
 
@@ -86,10 +88,11 @@ def train_cvae(
         x0 = plans.sample(tasks, 1, generator)[:, 0].to(device)
         z = z_bank[tasks.to(device), torch.randint(0, n_bank, (cfg.batch_size,), generator=generator).to(device)]
         loss, parts = model.loss(x0, z, weights, cfg.cvae_kl_weight, generator)
+        lr = apply_learning_rate(opt, cfg, step)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        return {"loss": loss.detach(), "kl": parts["kl"]}
+        return {"loss": loss.detach(), "kl": parts["kl"], **lr}
 
     rt.loop("train cvae", cfg.steps, step_fn, state, "cvae")
     return model.eval()

@@ -66,6 +66,18 @@ def learning_rate(cfg: DiffusionConfig, step: int) -> float:
     return cfg.lr * (cfg.lr_final + (1 - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
+def apply_learning_rate(opt: torch.optim.Optimizer, cfg: DiffusionConfig, step: int) -> dict[str, torch.Tensor]:
+    """Sets `opt`'s rate for training step `step` by `learning_rate`; returns it as a metric to log
+    (nothing for the constant schedule, whose logs and runs stay as they were). Shared by every plan
+    generator trained on a DiffusionConfig, so the CVAE-Planner gets the diffusion model's schedule."""
+    if cfg.lr_schedule == "constant":
+        return {}
+    lr = learning_rate(cfg, step)
+    for group in opt.param_groups:
+        group["lr"] = lr
+    return {"lr": torch.tensor(lr)}
+
+
 def build_unet(cfg: DiffusionConfig, obs_dim: int, act_dim: int, z_dim: int) -> TemporalUnet:
     return TemporalUnet(cfg.horizon, obs_dim + act_dim, z_dim, dim=cfg.dim, dim_mults=tuple(cfg.dim_mults))
 
@@ -103,9 +115,7 @@ def train_diffusion(
         z = z_bank[tasks.to(device), torch.randint(0, n_bank, (cfg.batch_size,), generator=generator).to(device)]
         keep = (torch.rand(cfg.batch_size, generator=generator) >= cfg.beta).float().to(device)
         loss = diffusion.loss(model, x0, z, keep, mask, weights, generator=None, step_weights=k_weights)
-        if cfg.lr_schedule != "constant":
-            for group in opt.param_groups:
-                group["lr"] = learning_rate(cfg, step)
+        lr = apply_learning_rate(opt, cfg, step)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -114,7 +124,7 @@ def train_diffusion(
                 ema.copy_from(model)
             else:
                 ema.update(model)
-        return {"loss": loss.detach()} if cfg.lr_schedule == "constant" else {"loss": loss.detach(), "lr": torch.tensor(opt.param_groups[0]["lr"])}
+        return {"loss": loss.detach(), **lr}
 
     rt.loop("train diffusion", cfg.steps, step_fn, state, "diffusion")
     return ema.model, diffusion
