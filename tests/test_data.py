@@ -81,6 +81,37 @@ def test_terminated_episodes_teach_the_models_their_absorbing_rows():
     assert np.array_equal(trans.group(0)[-3:].numpy(), rows)
 
 
+def test_windows_cut_when_sampled_match_the_materialised_ones_draw_for_draw():
+    """plan_arrays / context_arrays hold each row once and cut windows at sampling time; every
+    sample and every group must equal what Ragged over the materialised windows gives with the same
+    generator, so runs and their seeds stay as they were (terminated, truncated and short episodes)."""
+    from metadiffuser.data.normalizer import TrajectoryNormalizers
+    from metadiffuser.data.prepare import Windows, context_arrays, normalize_plans, normalize_transitions, plan_arrays
+    from metadiffuser.envs.base import Task
+
+    norms = TrajectoryNormalizers(Normalizer(np.full(2, 3.0), np.full(2, 7.0)), Normalizer(np.full(2, -1.0), np.full(2, 2.0)), Normalizer(np.ones(1), np.full(1, 4.0)))
+    fell = _episode(7, offset=50)
+    fell.terminations[-1], fell.truncations[-1] = True, False
+    tasks = [
+        TaskDataset(Task("toy", 0, np.zeros(1)), "expert", [_episode(9), fell, _episode(2, offset=300), _episode(2, offset=400)]),
+        TaskDataset(Task("toy", 1, np.ones(1)), "expert", [_episode(12, offset=900)]),
+    ]
+    H, h = 4, 3
+    plans = plan_arrays(tasks, norms, H, 2)
+    dense = Ragged.from_list([normalize_plans(plan_windows(ds.episodes, H), norms, 2) for ds in tasks])
+    wins, _ = context_arrays([[ds] for ds in tasks], norms, h, 2, 2)
+    dense_wins = Ragged.from_list([normalize_transitions(context_windows(ds.episodes, h), norms, 2, 2) for ds in tasks])
+    for lazy, full, length in ((plans, dense, H), (wins, dense_wins, h)):
+        assert isinstance(lazy, Windows) and torch.equal(lazy.counts, full.counts)
+        assert len(lazy.rows) < len(full.flat) * length  # each row once, not once per window
+        for i in range(2):
+            assert torch.equal(lazy.group(i), full.group(i))
+        which = torch.tensor([1, 0, 0, 1, 1])
+        a = lazy.sample(which, 6, torch.Generator().manual_seed(3))
+        b = full.sample(which, 6, torch.Generator().manual_seed(3))
+        assert a.shape == (5, 6, length, full.flat.shape[-1]) and torch.equal(a, b)
+
+
 def test_context_windows_are_consecutive_transitions():
     ep = _episode(5)
     w = context_windows([ep], 2)

@@ -13,7 +13,7 @@ from metadiffuser.config import Config
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import TrajectoryNormalizers
-from metadiffuser.data.prepare import Ragged, context_arrays
+from metadiffuser.data.prepare import Ragged, Windows, context_arrays
 from metadiffuser.data.storage import load_datasets
 from metadiffuser.envs import Task, TaskFamily
 from metadiffuser.runs import CONTEXT_SECTIONS, RunDir, family_of, load_stage_checkpoint
@@ -28,7 +28,7 @@ def train_data(cfg: Config, run: RunDir) -> tuple[TaskFamily, list[Task], dict[s
     return family, tasks, by_q
 
 
-def context_data(cfg: Config, family: TaskFamily, by_q: dict, norms: TrajectoryNormalizers) -> tuple[Ragged, Ragged]:
+def context_data(cfg: Config, family: TaskFamily, by_q: dict, norms: TrajectoryNormalizers) -> tuple[Windows, Ragged]:
     """Context windows (grouped per task and quality) and target transitions of the train tasks."""
     n_tasks = len(by_q["expert"])
     groups = [[by_q[q][i] for q in cfg.context.train_qualities] for i in range(n_tasks)]

@@ -15,7 +15,7 @@ from torch import nn
 from metadiffuser.config import DiffusionConfig, PlannerConfig
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
-from metadiffuser.data.prepare import Ragged
+from metadiffuser.data.prepare import Windows
 from metadiffuser.diffusion.guidance import return_guide
 from metadiffuser.diffusion.solvers import randn_on
 from metadiffuser.diffusion.train import apply_learning_rate, learning_rate, loss_weights
@@ -64,7 +64,7 @@ def _pin_first_state(x: torch.Tensor, s0: torch.Tensor) -> torch.Tensor:
 
 def train_cvae(
     cfg: DiffusionConfig,
-    plans: Ragged,
+    plans: Windows,
     z_bank: torch.Tensor,
     obs_dim: int,
     act_dim: int,

@@ -12,7 +12,7 @@ from metadiffuser.config import ContextConfig
 from metadiffuser.context.corro import CorroEncoder, PooledCVAE, RelabelModel, corro_losses
 from metadiffuser.context.focal import FocalEncoder, distance_metric_loss
 from metadiffuser.context.models import ContextModel
-from metadiffuser.data.prepare import Ragged
+from metadiffuser.data.prepare import Ragged, Windows
 from metadiffuser.resume import TrainRuntime
 
 
@@ -94,7 +94,7 @@ METRIC = Objective("metric", _metric, FocalEncoder)  # FOCAL's distance metric l
 
 def pretrain_context(
     cfg: ContextConfig,
-    windows: Ragged,
+    windows: Windows,
     trans: Ragged,
     obs_dim: int,
     act_dim: int,

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 from typing import cast
 
-import numpy as np
 import torch
 from torch import nn
 
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import TrajectoryNormalizers
-from metadiffuser.data.prepare import Ragged, normalize_transitions
-from metadiffuser.data.windows import context_windows
+from metadiffuser.data.prepare import Windows, normalize_transitions
+from metadiffuser.data.windows import context_window_index
 from metadiffuser.nn.temporal_unet import ResidualTemporalBlock
 from metadiffuser.resume import TrainRuntime
 
@@ -55,17 +54,17 @@ class WindowReturnModel(nn.Module):
         return self.out(h.flatten(1)).squeeze(-1)
 
 
-def return_windows(datasets_per_task: list[list[TaskDataset]], norms: TrajectoryNormalizers, horizon: int, obs_dim: int, act_dim: int) -> Ragged:
+def return_windows(datasets_per_task: list[list[TaskDataset]], norms: TrajectoryNormalizers, horizon: int, obs_dim: int, act_dim: int) -> Windows:
     """Per task: its H-step windows [M, H, obs_dim + act_dim + 1], normalised (s_t, a_t) rows with
     the row's normalised reward last; a window's return is the sum of that column."""
     out = []
     for group in datasets_per_task:
-        w = normalize_transitions(context_windows([e for ds in group for e in ds.episodes], horizon), norms, obs_dim, act_dim)
-        out.append(np.ascontiguousarray(w[..., : obs_dim + act_dim + 1]))
-    return Ragged.from_list(out)
+        rows, starts = context_window_index([e for ds in group for e in ds.episodes], horizon)
+        out.append((normalize_transitions(rows, norms, obs_dim, act_dim)[:, : obs_dim + act_dim + 1], starts))
+    return Windows.from_index_list(out, horizon)
 
 
-def train_window_return(model: WindowReturnModel, windows: Ragged, z_bank: torch.Tensor, steps: int, lr: float, batch_size: int, rt: TrainRuntime) -> WindowReturnModel:
+def train_window_return(model: WindowReturnModel, windows: Windows, z_bank: torch.Tensor, steps: int, lr: float, batch_size: int, rt: TrainRuntime) -> WindowReturnModel:
     """Least squares on window returns; each window's z is a random entry of its task's bank row
     (as the plan generator sees them). Resumable like every stage."""
     if z_bank.shape[0] != windows.n_tasks:

@@ -11,10 +11,10 @@ import torch
 
 from metadiffuser.context.models import ContextModel
 from metadiffuser.context.pretrain import encode_task_windows
-from metadiffuser.data.prepare import Ragged
+from metadiffuser.data.prepare import Windows
 
 
-def learned_z_bank(context: ContextModel, windows: Ragged, n_tasks: int, n_qualities: int, size: int, n_windows: int, generator: torch.Generator) -> torch.Tensor:
+def learned_z_bank(context: ContextModel, windows: Windows, n_tasks: int, n_qualities: int, size: int, n_windows: int, generator: torch.Generator) -> torch.Tensor:
     """[n_tasks, size, z_dim]; `windows` holds one group per (task, quality), task-major."""
     per_q = -(-size // n_qualities)
     bank = []

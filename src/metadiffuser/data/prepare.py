@@ -9,7 +9,7 @@ import torch
 
 from metadiffuser.data.episodes import TaskDataset
 from metadiffuser.data.normalizer import TrajectoryNormalizers
-from metadiffuser.data.windows import absorbing_transitions, context_windows, plan_windows, transitions
+from metadiffuser.data.windows import absorbing_transitions, context_window_index, plan_window_index, transitions
 
 
 def fit_normalizers(datasets: list[TaskDataset]) -> TrajectoryNormalizers:
@@ -66,7 +66,51 @@ class Ragged:
         return self.flat[idx]
 
 
-def context_arrays(datasets_per_task: list[list[TaskDataset]], norms, h: int, obs_dim: int, act_dim: int, absorbing: int = 0) -> tuple[Ragged, Ragged]:
+@dataclass
+class Windows:
+    """Per-group windows of `length` rows, cut when sampled: the groups' rows stored flat once, with
+    the row where each window starts, instead of every window materialised (H times the rows:
+    Meta-World's 400k-transition datasets took 5.7 GB that way). Samples like `Ragged` of the
+    materialised windows, draw for draw, so runs are the same either way."""
+
+    rows: torch.Tensor  # [N, D]
+    starts: torch.Tensor  # [M] row of each window's first step, grouped
+    offsets: torch.Tensor  # [G] first window of each group in `starts`
+    counts: torch.Tensor  # [G] windows per group
+    length: int
+
+    @classmethod
+    def from_index_list(cls, groups: list[tuple[np.ndarray, np.ndarray]], length: int) -> "Windows":
+        """`groups`: per group, (rows, starts) as windows.plan_window_index / context_window_index give."""
+        counts = torch.tensor([len(starts) for _, starts in groups])
+        if (counts == 0).any():
+            raise ValueError("a task has no samples of the required length")
+        row_offsets = np.cumsum([0] + [len(rows) for rows, _ in groups[:-1]])
+        starts = np.concatenate([starts + off for (_, starts), off in zip(groups, row_offsets)])
+        offsets = torch.cat([torch.zeros(1, dtype=torch.long), counts.cumsum(0)[:-1]])
+        rows = torch.from_numpy(np.ascontiguousarray(np.concatenate([rows for rows, _ in groups])))
+        return cls(rows, torch.from_numpy(starts.astype(np.int64)), offsets, counts, length)
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.counts)
+
+    def _cut(self, starts: torch.Tensor) -> torch.Tensor:
+        return self.rows[starts[..., None] + torch.arange(self.length)]
+
+    def group(self, i: int) -> torch.Tensor:
+        """All windows of group (task) i, [count, length, D]."""
+        start = int(self.offsets[i])
+        return self._cut(self.starts[start : start + int(self.counts[i])])
+
+    def sample(self, tasks: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """[len(tasks), n, length, D]: n random windows of each listed task."""
+        u = torch.rand(len(tasks), n, generator=generator)
+        idx = self.offsets[tasks][:, None] + (u * self.counts[tasks][:, None]).long()
+        return self._cut(self.starts[idx])
+
+
+def context_arrays(datasets_per_task: list[list[TaskDataset]], norms, h: int, obs_dim: int, act_dim: int, absorbing: int = 0) -> tuple[Windows, Ragged]:
     """(windows, transitions) of the given qualities of each task.
 
     Windows are grouped per (task, quality), group index task * Q + q, so that a context can be
@@ -78,12 +122,18 @@ def context_arrays(datasets_per_task: list[list[TaskDataset]], norms, h: int, ob
     wins, trs = [], []
     for group in datasets_per_task:
         for ds in group:
-            wins.append(normalize_transitions(context_windows(ds.episodes, h), norms, obs_dim, act_dim))
+            rows, starts = context_window_index(ds.episodes, h)
+            wins.append((normalize_transitions(rows, norms, obs_dim, act_dim), starts))
         eps = [e for ds in group for e in ds.episodes]
-        rows = [transitions(e) for e in eps] + [absorbing_transitions(e, absorbing) for e in eps]
-        trs.append(normalize_transitions(np.concatenate(rows), norms, obs_dim, act_dim))
-    return Ragged.from_list(wins), Ragged.from_list(trs)
+        pooled = [transitions(e) for e in eps] + [absorbing_transitions(e, absorbing) for e in eps]
+        trs.append(normalize_transitions(np.concatenate(pooled), norms, obs_dim, act_dim))
+    return Windows.from_index_list(wins, h), Ragged.from_list(trs)
 
 
-def plan_arrays(datasets: list[TaskDataset], norms, horizon: int, obs_dim: int) -> Ragged:
-    return Ragged.from_list([normalize_plans(plan_windows(ds.episodes, horizon), norms, obs_dim) for ds in datasets])
+def plan_arrays(datasets: list[TaskDataset], norms, horizon: int, obs_dim: int) -> Windows:
+    """Each task's plan windows (normalised [s_t, a_t] rows), cut when sampled."""
+    groups = []
+    for ds in datasets:
+        rows, starts = plan_window_index(ds.episodes, horizon)
+        groups.append((normalize_plans(rows, norms, obs_dim), starts))
+    return Windows.from_index_list(groups, horizon)

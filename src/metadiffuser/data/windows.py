@@ -25,12 +25,20 @@ def _starts(T: int, length: int) -> range:
     return range(0, T - length + 1)
 
 
-def plan_windows(episodes: list[Episode], horizon: int) -> np.ndarray:
-    """[M, H, obs_dim + act_dim]: every length-H slice of [s_t, a_t] inside an episode, and for a
-    terminated episode also the slices that run past its end into the absorbing terminal state."""
+def gather_windows(rows: np.ndarray, starts: np.ndarray, length: int) -> np.ndarray:
+    """[len(starts), length, D]: the windows rows[t : t + length] for each start t."""
+    return rows[np.asarray(starts)[:, None] + np.arange(length)]
+
+
+def plan_window_index(episodes: list[Episode], horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows [N, obs_dim + act_dim], starts [M]): the [s_t, a_t] rows of every episode end to end (a
+    terminated one continued by H - 1 absorbing rows) and where each plan window starts in them, so
+    windows can be cut when sampled instead of held H times over (`plan_windows` cuts them all)."""
     if horizon < 1:
         raise ValueError(f"planning horizon must be >= 1, got {horizon}")
-    out: list[np.ndarray] = []
+    rows_out: list[np.ndarray] = []
+    starts_out: list[np.ndarray] = []
+    offset = 0
     for ep in episodes:
         rows = np.concatenate([ep.observations[:-1], ep.actions], axis=1)
         if ep.terminations[-1]:
@@ -39,10 +47,20 @@ def plan_windows(episodes: list[Episode], horizon: int) -> np.ndarray:
             starts = range(len(ep))
         else:
             starts = _starts(len(ep), horizon)
-        out.extend(rows[t : t + horizon] for t in starts)
-    if not out:
+        rows_out.append(rows)
+        starts_out.append(offset + np.asarray(starts, dtype=np.int64))
+        offset += len(rows)
+    starts_all = np.concatenate(starts_out) if starts_out else np.zeros(0, np.int64)
+    if len(starts_all) == 0:
         raise ValueError(f"no episode is at least {horizon} steps long: cannot cut plan windows of H={horizon}")
-    return np.stack(out).astype(np.float32)
+    return np.concatenate(rows_out).astype(np.float32), starts_all
+
+
+def plan_windows(episodes: list[Episode], horizon: int) -> np.ndarray:
+    """[M, H, obs_dim + act_dim]: every length-H slice of [s_t, a_t] inside an episode, and for a
+    terminated episode also the slices that run past its end into the absorbing terminal state."""
+    rows, starts = plan_window_index(episodes, horizon)
+    return gather_windows(rows, starts, horizon)
 
 
 def transitions(ep: Episode) -> np.ndarray:
@@ -62,12 +80,15 @@ def absorbing_transitions(ep: Episode, n: int) -> np.ndarray:
     return np.repeat(row[None], n, axis=0)
 
 
-def context_windows(episodes: list[Episode], h: int) -> np.ndarray:
-    """[M, h, 2*obs_dim + act_dim + 1]: every length-h slice of transitions inside an episode."""
+def context_window_index(episodes: list[Episode], h: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows [N, 2*obs_dim + act_dim + 1], starts [M]): the transitions the context windows are cut
+    from (episodes shorter than h joined end to end) and where each length-h window starts in them."""
     if h < 1:
         raise ValueError(f"context length h must be >= 1, got {h}")
-    out: list[np.ndarray] = []
+    rows_out: list[np.ndarray] = []
+    starts_out: list[np.ndarray] = []
     short: list[np.ndarray] = []
+    offset = 0
     for ep in episodes:
         tr = transitions(ep)
         if len(ep) < h:
@@ -75,10 +96,18 @@ def context_windows(episodes: list[Episode], h: int) -> np.ndarray:
             if sum(len(x) for x in short) < h:
                 continue
             tr, short = np.concatenate(short), []
-        out.extend(tr[t : t + h] for t in _starts(len(tr), h))
-    if not out:
+        rows_out.append(tr)
+        starts_out.append(offset + np.asarray(_starts(len(tr), h), dtype=np.int64))
+        offset += len(tr)
+    if not rows_out:
         raise ValueError(f"no episode is at least {h} steps long: cannot cut context windows of h={h}")
-    return np.stack(out)
+    return np.concatenate(rows_out), np.concatenate(starts_out)
+
+
+def context_windows(episodes: list[Episode], h: int) -> np.ndarray:
+    """[M, h, 2*obs_dim + act_dim + 1]: every length-h slice of transitions inside an episode."""
+    rows, starts = context_window_index(episodes, h)
+    return gather_windows(rows, starts, h)
 
 
 def sample_window_sets(windows: np.ndarray, n_sets: int, n_windows: int, rng: np.random.Generator) -> np.ndarray:

@@ -8,7 +8,7 @@ import math
 import torch
 
 from metadiffuser.config import DiffusionConfig
-from metadiffuser.data.prepare import Ragged
+from metadiffuser.data.prepare import Windows
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.nn.temporal_unet import TemporalUnet
 from metadiffuser.resume import TrainRuntime
@@ -84,7 +84,7 @@ def build_unet(cfg: DiffusionConfig, obs_dim: int, act_dim: int, z_dim: int) -> 
 
 def train_diffusion(
     cfg: DiffusionConfig,
-    plans: Ragged,
+    plans: Windows,
     z_bank: torch.Tensor,
     obs_dim: int,
     act_dim: int,

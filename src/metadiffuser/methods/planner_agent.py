@@ -21,7 +21,7 @@ from metadiffuser.context.pretrain import pretrain_context
 from metadiffuser.context.window_reward import return_windows, train_window_return
 from metadiffuser.context.z_bank import fixed_z_bank, learned_z_bank
 from metadiffuser.data.episodes import TaskDataset
-from metadiffuser.data.prepare import Ragged, fit_normalizers, plan_arrays
+from metadiffuser.data.prepare import Windows, fit_normalizers, plan_arrays
 from metadiffuser.envs import Task, TaskFamily
 from metadiffuser.evaluation.rollout import infer_contexts
 from metadiffuser.loading import context_data, train_data
@@ -83,7 +83,7 @@ def pretrain_to(cfg: Config, run: RunDir, seed: int, name: str, force: bool, log
 RAW = "raw"  # prefix of a snapshot's raw (non-EMA) weights
 
 
-def training_z_bank(cfg: Config, family: TaskFamily, tasks: list[Task], context: ContextModel, windows: Ragged, gen: torch.Generator) -> torch.Tensor:
+def training_z_bank(cfg: Config, family: TaskFamily, tasks: list[Task], context: ContextModel, windows: Windows, gen: torch.Generator) -> torch.Tensor:
     """[n_train, z_bank, z_dim]: the contexts the generator is trained on."""
     if encoder_of(cfg).ground_truth:
         return fixed_z_bank(gt_contexts(family, tasks, cfg.context.z_dim), cfg.diffusion.z_bank)
