@@ -166,3 +166,24 @@ def test_the_cvae_planner_follows_the_diffusion_models_learning_rate_schedule():
     for step, lr in lrs.items():
         assert lr == pytest.approx(learning_rate(d, step))
     assert lrs[max(lrs)] == pytest.approx(2e-4, rel=0.05)
+
+
+def test_a_carried_cost_row_names_the_table_that_measured_it_once():
+    """bench/training/cost.py --previous chains tables: each regeneration must credit a carried row to
+    the oldest table that holds it, not to every table that carried it on."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "training" / "cost.py"
+    spec = importlib.util.spec_from_file_location("bench_cost", path)
+    assert spec is not None and spec.loader is not None
+    cost = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cost)
+    older = "Rows of a seed 0, b seed 0 are carried from the earlier table (`cmd2`; Code 2222). Rows of b are carried from the earlier table (`cmd1`; Code 1111)."
+    sources = [(["a seed 0", "b seed 0", "c seed 1"], "`cmd3`", "Code 3333"), *cost._provenance(older)]
+    assert [s[2] for s in sources] == ["Code 3333", "Code 2222", "Code 1111"]
+    assert cost.carried_provenance(sources) == (
+        "Rows of c seed 1 are carried from the earlier table (`cmd3`; Code 3333). "
+        "Rows of a seed 0 are carried from the earlier table (`cmd2`; Code 2222). "
+        "Rows of b are carried from the earlier table (`cmd1`; Code 1111)."
+    )

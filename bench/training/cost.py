@@ -87,10 +87,32 @@ def previous_table(prefix: Path, keep_out: set[tuple[str, int]]) -> tuple[list[d
     lines = ["| {} | {} | {} |".format(n, *cells.get(n, missing)) for n in names if n not in given]
     command = next((line.split("Command: ", 1)[1] for line in md if "Command: " in line), "(unknown)")
     code = next((line for line in md if line.startswith("Code ")), "Code (unknown).")
-    earlier = [line for line in md if line.startswith("Rows of ")]  # what that table had carried itself
+    earlier = " ".join(line for line in md if line.startswith("Rows of "))  # what that table had carried itself
     carried = sorted({f"{r['recipe']} seed {r['seed']}" for r in rows})
-    note = " ".join([f"Rows of {', '.join(carried)} are carried from the earlier table ({command}; {code.rstrip('.')}).", *earlier]) if names else ""
+    note = carried_provenance([(carried, command, code.rstrip("."))] + _provenance(earlier)) if names else ""
     return rows, lines, note
+
+
+_SENTENCE = re.compile(r"Rows of (.+?) are carried from the earlier table \((.+?); (Code \w+|Code \(unknown\))\)\.")
+
+
+def _provenance(text: str) -> list[tuple[list[str], str, str]]:
+    """The (rows, command, code) of each 'Rows of ... are carried from ...' sentence, newest first."""
+    return [(m.group(1).split(", "), m.group(2), m.group(3)) for m in _SENTENCE.finditer(text)]
+
+
+def carried_provenance(sources: list[tuple[list[str], str, str]]) -> str:
+    """One sentence per table a carried row was measured in: `sources` newest first, each naming the
+    rows it carried (`recipe seed N`, or a bare recipe for all its seeds). A row names the oldest table
+    that has it, where it was measured; the newer tables only carried it on."""
+    covered: set[str] = set()
+    kept = []
+    for names, command, code in reversed(sources):
+        own = [n for n in names if n not in covered and n.split(" seed ")[0] not in covered]
+        covered.update(names)
+        if own:
+            kept.append(f"Rows of {', '.join(own)} are carried from the earlier table ({command}; {code}).")
+    return " ".join(reversed(kept))
 
 
 def settings_diff(base: Config, other: Config) -> str:
