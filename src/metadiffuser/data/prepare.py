@@ -74,40 +74,35 @@ class Windows:
     materialised windows, draw for draw, so runs are the same either way."""
 
     rows: torch.Tensor  # [N, D]
-    starts: torch.Tensor  # [M] row of each window's first step, grouped
-    offsets: torch.Tensor  # [G] first window of each group in `starts`
-    counts: torch.Tensor  # [G] windows per group
+    index: Ragged  # per group, the row of each window's first step
     length: int
 
     @classmethod
     def from_index_list(cls, groups: list[tuple[np.ndarray, np.ndarray]], length: int) -> "Windows":
         """`groups`: per group, (rows, starts) as windows.plan_window_index / context_window_index give."""
-        counts = torch.tensor([len(starts) for _, starts in groups])
-        if (counts == 0).any():
-            raise ValueError("a task has no samples of the required length")
         row_offsets = np.cumsum([0] + [len(rows) for rows, _ in groups[:-1]])
-        starts = np.concatenate([starts + off for (_, starts), off in zip(groups, row_offsets)])
-        offsets = torch.cat([torch.zeros(1, dtype=torch.long), counts.cumsum(0)[:-1]])
+        index = Ragged.from_list([(starts + off).astype(np.int64) for (_, starts), off in zip(groups, row_offsets)])
         rows = torch.from_numpy(np.ascontiguousarray(np.concatenate([rows for rows, _ in groups])))
-        return cls(rows, torch.from_numpy(starts.astype(np.int64)), offsets, counts, length)
+        return cls(rows, index, length)
 
     @property
     def n_tasks(self) -> int:
-        return len(self.counts)
+        return self.index.n_tasks
+
+    @property
+    def counts(self) -> torch.Tensor:
+        return self.index.counts
 
     def _cut(self, starts: torch.Tensor) -> torch.Tensor:
         return self.rows[starts[..., None] + torch.arange(self.length)]
 
     def group(self, i: int) -> torch.Tensor:
         """All windows of group (task) i, [count, length, D]."""
-        start = int(self.offsets[i])
-        return self._cut(self.starts[start : start + int(self.counts[i])])
+        return self._cut(self.index.group(i))
 
     def sample(self, tasks: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """[len(tasks), n, length, D]: n random windows of each listed task."""
-        u = torch.rand(len(tasks), n, generator=generator)
-        idx = self.offsets[tasks][:, None] + (u * self.counts[tasks][:, None]).long()
-        return self._cut(self.starts[idx])
+        """[len(tasks), n, length, D]: n random windows of each listed task (Ragged's draw of starts)."""
+        return self._cut(self.index.sample(tasks, n, generator))
 
 
 def context_arrays(datasets_per_task: list[list[TaskDataset]], norms, h: int, obs_dim: int, act_dim: int, absorbing: int = 0) -> tuple[Windows, Ragged]:
