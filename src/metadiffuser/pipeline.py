@@ -27,7 +27,7 @@ from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import Config
 from metadiffuser.data.collect import collect_task, make_behaviour_policies
 from metadiffuser.data.episodes import QUALITIES, DatasetError
-from metadiffuser.data.storage import load_datasets, read_index, save_collection
+from metadiffuser.data.storage import load_datasets, read_index, save_collection, write_collect_timing
 from metadiffuser.evaluation.agent import meta_test
 from metadiffuser.evaluation.cache import EvaluationCache, evaluation_keys
 from metadiffuser.evaluation.report import csv_table, make_record, markdown_table, report_markdown, summarize, summary_columns, write_results
@@ -56,6 +56,7 @@ def collect(cfg: Config, run: RunDir, force: bool = False, log: Log = print, pro
     args = [(family, task, q, policies[q], n, cfg.data.seed + 100 * task.index + QUALITIES.index(q)) for task, q, n in jobs]
     datasets = _map_jobs(_collect_job, args, cfg.workers, desc="collect", progress=progress)
     save_collection(run.data, family, datasets, settings, extra={"calibration": calib})
+    write_collect_timing(run.data, time.time() - t0, max(1, cfg.workers))
     by_q = {q: np.mean([d.mean_return for d in datasets if d.quality == q]) for q in QUALITIES}
     log(f"[collect] {len(datasets)} datasets in {time.time() - t0:.1f}s; mean return " + ", ".join(f"{q} {v:.2f}" for q, v in by_q.items()))
 
@@ -155,7 +156,9 @@ def _evaluate_one_seed(cfg: Config, run: RunDir, seed: int, tag: str, shared: _M
             oracle, oracle_success = shared.oracle
             gen = seed_everything(10_000 + 1000 * seed + QUALITIES.index(q))
             succ = np.zeros((len(shared.test), E), dtype=bool)
+            t0 = time.perf_counter()
             rets, ms = meta_test(shared.family, agent, shared.warm[q], E, seed, gen, desc=f"eval seed {seed} {q}" if progress else None, success=succ)
+            seconds = time.perf_counter() - t0
             extra: dict[str, object] = {"success_rate": float(succ.mean()), "oracle_success_rate": float(oracle_success.mean())} if shared.family.reports_success else {}
             if cfg.eval.snapshot:
                 extra["snapshot_step"] = cfg.eval.snapshot
@@ -163,7 +166,7 @@ def _evaluate_one_seed(cfg: Config, run: RunDir, seed: int, tag: str, shared: _M
                 extra["weights"] = cfg.eval.weights
             rec = make_record(cfg.env, method_name(cfg), q, seed, rets, oracle, per_task=rets.mean(1).tolist(), planner=asdict(cfg.planner), **extra)
             records.append(rec)
-            timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms})
+            timings.append({"seed": seed, "warm_start": q, "ms_per_step": ms, "seconds": seconds})
             cache.put(keys[q], rec, timings[-1])
             log(f"[evaluate] seed {seed} {q:>6}: {rec['mean_return']:.3f} +- {rec['std_return']:.3f} (oracle {rec['oracle_return']:.3f}), {ms:.1f} ms/step")
     return records, timings

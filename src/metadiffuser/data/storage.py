@@ -2,6 +2,8 @@
 
 Layout under a data root:
     index.json                                     family, task parameters, collection settings
+    timing.json                                    how long the collection took (kept apart from the index, which
+                                                   evaluations digest to identify the data)
     metadiffuser/<family>/task07-expert-v0/data/   a standard Minari dataset (HDF5 + metadata.json)
 
 `minari.load_dataset` reads them when `MINARI_DATASETS_PATH` points at the root, and any
@@ -25,6 +27,7 @@ from metadiffuser.data.episodes import QUALITIES, DatasetError, Episode, TaskDat
 from metadiffuser.envs.base import Task, TaskFamily
 
 INDEX = "index.json"
+TIMING = "timing.json"
 
 
 def dataset_id(family: str, task_index: int, quality: str) -> str:
@@ -47,6 +50,17 @@ def _minari_root(root: Path) -> Iterator[None]:
 
 def _write_json_atomic(path: Path, obj: object) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2))
+
+
+def write_collect_timing(root: Path, seconds: float, workers: int) -> None:
+    """Record a finished collection's wall seconds and worker processes (for the cost of the tables built on it)."""
+    _write_json_atomic(Path(root) / TIMING, {"seconds": seconds, "workers": workers})
+
+
+def read_collect_timing(root: Path) -> dict | None:
+    """What `write_collect_timing` kept, or None for data collected before collections were timed."""
+    path = Path(root) / TIMING
+    return json.loads(path.read_text()) if path.exists() else None
 
 
 def read_index(root: Path) -> dict | None:

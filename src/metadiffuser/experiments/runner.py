@@ -21,6 +21,7 @@ import numpy as np
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import Config, with_overrides
 from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdown_table, read_results
+from metadiffuser.experiments.cost import TableCost, table_cost
 from metadiffuser.experiments.definitions import Arm, Experiment
 from metadiffuser.experiments.jobs import Job, LocalExecutor, eval_only, run_jobs, settings_diff, tagged_evaluation
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
@@ -131,18 +132,21 @@ def run_experiment(exp: Experiment, base: Config, out: Path, log: Log = print, p
     log(f"[experiment] {exp.name}: {len(jobs)} jobs for {len(arms)} arms: {', '.join(a.column for a in arms)}")
     (executor or LocalExecutor()).run(jobs, log, progress)
     rows = [summarize_arm(exp, arm, paths[arm.column], base.env) for arm in arms]
-    write_tables(exp, base, out, rows, arm_seeds)
+    write_tables(exp, base, out, rows, arm_seeds, cost=table_cost(paths[arm.column] for arm in arms))
     return rows
 
 
-def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict], arm_seeds: tuple[int, ...] | None = None) -> Path:
+def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict], arm_seeds: tuple[int, ...] | None = None, cost: TableCost | None = None) -> Path:
+    """The table as Markdown (with the paper's orderings, the cost of its runs and the settings that
+    made it) and CSV (the rows alone, so that the same runs give the same bytes), and its plot."""
     columns = COLUMNS + (["success_rate", "oracle_success_rate"] if rows and all("success_rate" in r for r in rows) else [])
     table = markdown_table(rows, columns)
     missing = f"\nNot implemented yet (paper columns): {', '.join(exp.missing)}.\n" if exp.missing else ""
     if exp.left_out:
         missing += f"\nLeft out of this run (`--arms`): {', '.join(exp.left_out)}.\n"
+    cost_line = f"{cost.text()}\n\n" if cost else ""
     text = (
-        f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n"
+        f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n{cost_line}"
         f"Preset `{base.preset}`, seeds {list(base.seeds)}{_arm_seeds_text(base, arm_seeds)}; mean over seeds of the per-seed mean return on the test "
         f"tasks, seed_std = std of the seed means. fraction_of_oracle: ours against our Oracle; paper_fraction: the "
         f"paper's number against its Oracle. Base config: `base/config.json`.{_settings_text(base)} {provenance_line(base)}\n"
