@@ -102,14 +102,14 @@ def test_a_run_written_before_a_field_still_matches_todays_config_where_the_fiel
 def test_every_family_preset_builds_a_working_planner_network(preset):
     """Each env x preset gives a U-Net whose horizon fits its levels, and the paper's per-env knobs."""
     pytest.importorskip("mujoco")
-    from metadiffuser.diffusion.train import build_unet
+    from metadiffuser.diffusion.train import build_noise_model
     from metadiffuser.envs import available_families, get_family
     from metadiffuser.presets import PAPER_SETTINGS
 
     for env in available_families():
         cfg = make_config(env, preset)
         fam = get_family(env)
-        net = build_unet(cfg.diffusion, fam.obs_dim, fam.act_dim, cfg.context.z_dim)
+        net = build_noise_model(cfg.diffusion, fam.obs_dim, fam.act_dim, cfg.context.z_dim)
         x = torch.zeros(2, cfg.diffusion.horizon, fam.obs_dim + fam.act_dim)
         assert net(x, torch.zeros(2, dtype=torch.long), torch.zeros(2, cfg.context.z_dim)).shape == x.shape
         if preset != "quick" and env in PAPER_SETTINGS:

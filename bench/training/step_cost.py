@@ -1,4 +1,4 @@
-"""Milliseconds per diffusion training step for U-Net shapes of one family, timed side by side.
+"""Milliseconds per diffusion training step for noise-model shapes of one family, timed side by side.
 
 Builds the noise model of each shape at the family's horizon and transition size, with the preset's
 batch and loss, and times full training steps (loss, backward, Adam) on random windows. The shapes are
@@ -9,7 +9,12 @@ the table gives each one's ms per step and its ratio to the first. Usage:
     python bench/training/step_cost.py --env cheetah-vel --shape 32:1,2,4 --shape 32:1,2 --batch 64 128
 
 A shape is DIM:MULTS (the U-Net's base width and its per-level multipliers, `--diffusion.dim` and
-`--diffusion.dim-mults`). Run it on an idle machine: the numbers are wall time of one process.
+`--diffusion.dim-mults`); `--transformer WIDTH:DEPTH:HEADS` adds the plan transformer at that size
+(`--diffusion.network transformer --diffusion.tf-width W --diffusion.tf-depth D --diffusion.tf-heads H`):
+
+    python bench/training/step_cost.py --env ant-dir --shape 32:1,2,4 --transformer 128:4:4 --transformer 64:4:4
+
+Run it on an idle machine: the numbers are wall time of one process.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import time
 import torch
 
 from metadiffuser.diffusion.process import GaussianDiffusion
-from metadiffuser.diffusion.train import build_unet, first_state_mask, loss_weights
+from metadiffuser.diffusion.train import build_noise_model, first_state_mask, loss_weights
 from metadiffuser.envs import get_family
 from metadiffuser.presets import make_config
 
@@ -33,9 +38,17 @@ def parse_shape(text: str) -> tuple[int, tuple[int, ...]]:
     return int(dim), tuple(int(m) for m in mults.split(","))
 
 
+def parse_transformer(text: str) -> tuple[int, int, int]:
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"transformer {text!r}: give WIDTH:DEPTH:HEADS, e.g. 128:4:4")
+    width, depth, heads = (int(p) for p in parts)
+    return width, depth, heads
+
+
 def step_fn(cfg, obs_dim: int, act_dim: int, z_dim: int):
     """One training step of the noise model `cfg` describes, on fixed random windows, and its size."""
-    model = build_unet(cfg, obs_dim, act_dim, z_dim)
+    model = build_noise_model(cfg, obs_dim, act_dim, z_dim)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     diffusion = GaussianDiffusion(cfg.n_steps, cfg.schedule, cfg.predict_epsilon)
     mask, weights = first_state_mask(cfg.horizon, obs_dim, act_dim), loss_weights(cfg.horizon, obs_dim, act_dim, cfg.action_weight)
@@ -56,7 +69,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", default="ant-dir")
     ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--shape", type=parse_shape, action="append", help="DIM:MULTS (repeat); default: the preset's")
+    ap.add_argument("--shape", type=parse_shape, action="append", default=[], help="U-Net DIM:MULTS (repeat); default: the preset's")
+    ap.add_argument("--transformer", type=parse_transformer, action="append", default=[], help="plan transformer WIDTH:DEPTH:HEADS (repeat)")
     ap.add_argument("--batch", type=int, nargs="+", help="batch sizes (default: the preset's)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--rounds", type=int, default=6)
@@ -65,10 +79,12 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cfg = make_config(args.env, args.preset)
     family = get_family(args.env)
-    shapes = args.shape or [(cfg.diffusion.dim, tuple(cfg.diffusion.dim_mults))]
+    shapes = args.shape or ([] if args.transformer else [(cfg.diffusion.dim, tuple(cfg.diffusion.dim_mults))])
+    networks = [(f"U-Net {d}: {', '.join(map(str, m))}", {"dim": d, "dim_mults": m}) for d, m in shapes]
+    networks += [(f"transformer {w} x {n}, {h} heads", {"network": "transformer", "tf_width": w, "tf_depth": n, "tf_heads": h}) for w, n, h in args.transformer]
     batches = args.batch or [cfg.diffusion.batch_size]
-    combos = [(d, m, b) for d, m in shapes for b in batches]
-    fns = [step_fn(dataclasses.replace(cfg.diffusion, dim=d, dim_mults=m, batch_size=b), family.obs_dim, family.act_dim, cfg.context.z_dim) for d, m, b in combos]
+    combos = [(name, b) for name, _ in networks for b in batches]
+    fns = [step_fn(dataclasses.replace(cfg.diffusion, batch_size=b, **fields), family.obs_dim, family.act_dim, cfg.context.z_dim) for _, fields in networks for b in batches]
     seconds = [0.0] * len(fns)
     for fn, _ in fns:
         fn()  # warm-up
@@ -80,10 +96,10 @@ def main() -> None:
             seconds[i] += time.perf_counter() - t0
     n = args.rounds * args.steps
     print(f"{args.env}: H = {cfg.diffusion.horizon}, transition {family.obs_dim} + {family.act_dim}, torch threads {args.threads}")
-    print("| dim | dim_mults | batch | parameters | ms per step | against the first |")
-    print("|---|---|---|---|---|---|")
-    for (d, m, b), (_, size), s in zip(combos, fns, seconds):
-        print(f"| {d} | {m} | {b} | {size} | {1000 * s / n:.1f} | {s / seconds[0]:.2f} |")
+    print("| noise model | batch | parameters | ms per step | against the first |")
+    print("|---|---|---|---|---|")
+    for (name, b), (_, size), s in zip(combos, fns, seconds):
+        print(f"| {name} | {b} | {size} | {1000 * s / n:.1f} | {s / seconds[0]:.2f} |")
 
 
 if __name__ == "__main__":

@@ -94,6 +94,12 @@ class DiffusionConfig:
     beta: float = 0.3  # context dropout (beta = 1: unconditional, the paper's UDiffuser)
     dim: int = 32
     dim_mults: tuple[int, ...] = (1, 2)
+    # the noise model: the temporal U-Net (Diffuser's and the paper's; dim and dim_mults), or a transformer
+    # over the plan's time steps (DiT-style blocks, adaptive layer norm on the step and context; tf_* below)
+    network: Literal["unet", "transformer"] = "unet"
+    tf_width: int = 128  # the transformer's token width
+    tf_depth: int = 4  # the transformer's number of blocks
+    tf_heads: int = 4  # the transformer's attention heads (they divide tf_width)
     action_weight: float = 10.0  # loss weight of the first action (the one executed)
     batch_size: int = 128
     steps: int = 12000

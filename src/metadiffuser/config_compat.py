@@ -20,6 +20,7 @@ LATE_FIELDS: dict[str, dict] = {
     "diffusion": {
         "generator": "diffusion", "cvae_latent": 16, "cvae_hidden": 256, "cvae_kl_weight": 0.1,
         "lr_schedule": "constant", "warmup_steps": 0, "lr_final": 0.1, "loss_weighting": "uniform", "snr_gamma": 5.0,
+        "network": "unet", "tf_width": 128, "tf_depth": 4, "tf_heads": 4,
     },
 }
 

@@ -10,6 +10,7 @@ import torch
 from metadiffuser.config import DiffusionConfig
 from metadiffuser.data.prepare import Windows
 from metadiffuser.diffusion.process import GaussianDiffusion
+from metadiffuser.nn.plan_transformer import PlanTransformer
 from metadiffuser.nn.temporal_unet import TemporalUnet
 from metadiffuser.resume import TrainRuntime
 
@@ -78,7 +79,10 @@ def apply_learning_rate(opt: torch.optim.Optimizer, cfg: DiffusionConfig, step: 
     return {"lr": torch.tensor(lr)}
 
 
-def build_unet(cfg: DiffusionConfig, obs_dim: int, act_dim: int, z_dim: int) -> TemporalUnet:
+def build_noise_model(cfg: DiffusionConfig, obs_dim: int, act_dim: int, z_dim: int) -> TemporalUnet | PlanTransformer:
+    """The noise model `cfg.network` names, at the plan's horizon and transition size."""
+    if cfg.network == "transformer":
+        return PlanTransformer(cfg.horizon, obs_dim + act_dim, z_dim, width=cfg.tf_width, depth=cfg.tf_depth, heads=cfg.tf_heads)
     return TemporalUnet(cfg.horizon, obs_dim + act_dim, z_dim, dim=cfg.dim, dim_mults=tuple(cfg.dim_mults))
 
 
@@ -98,7 +102,7 @@ def train_diffusion(
     n_tasks, n_bank, z_dim = z_bank.shape
     if n_tasks != plans.n_tasks:
         raise ValueError(f"z bank has {n_tasks} tasks but the plan data has {plans.n_tasks}")
-    model = build_unet(cfg, obs_dim, act_dim, z_dim).to(device)
+    model = build_noise_model(cfg, obs_dim, act_dim, z_dim).to(device)
     diffusion = GaussianDiffusion(cfg.n_steps, cfg.schedule, cfg.predict_epsilon)
     ema = EMA(model, cfg.ema_decay)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)

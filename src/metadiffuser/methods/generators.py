@@ -13,7 +13,7 @@ from metadiffuser.context.models import ContextModel
 from metadiffuser.context.window_reward import WindowReturnModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
 from metadiffuser.diffusion.process import GaussianDiffusion
-from metadiffuser.diffusion.train import build_unet, train_diffusion
+from metadiffuser.diffusion.train import build_noise_model, train_diffusion
 from metadiffuser.methods.specs import GeneratorSpec
 from metadiffuser.planning.planner import Planner
 
@@ -51,7 +51,7 @@ def load_window_return(cfg: Config, tensors: dict, obs_dim: int, act_dim: int, d
 
 def _diffusion_planner(cfg: Config, tensors: dict, meta: dict, context: ContextModel, norms: TrajectoryNormalizers, device: torch.device) -> Planner:
     d = cfg.diffusion
-    model = build_unet(d, meta["obs_dim"], meta["act_dim"], meta["z_dim"])
+    model = build_noise_model(d, meta["obs_dim"], meta["act_dim"], meta["z_dim"])
     load_module(model, tensors, "ema")
     diffusion = GaussianDiffusion(d.n_steps, d.schedule, d.predict_epsilon)
     # beta = 1 never showed the model a context (UDiffuser); beta = 0 never trained its null branch

@@ -6,7 +6,7 @@ x is a noisy plan of H rows [s_t, a_t] (D = obs_dim + act_dim, normalised), k th
 diffusion step, z the task context; z = None (or context_mask = 0 for a row) is the learned
 unconditional branch of classifier-free guidance. The output is the predicted noise (or x0, per
 the diffusion's `predict_epsilon`), of x's shape. Swap in another network by implementing this
-and building it in `diffusion.train.build_unet`'s place (docs/architecture.md, "swap the noise model").
+and building it in `diffusion.train.build_noise_model`'s place (docs/architecture.md, "swap the noise model").
 """
 
 from __future__ import annotations

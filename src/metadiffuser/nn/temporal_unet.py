@@ -30,6 +30,31 @@ class SinusoidalEmbedding(nn.Module):
         return torch.cat([args.sin(), args.cos()], dim=-1)
 
 
+def condition_mlps(context_dim: int, embed_dim: int, embed_hidden: int) -> tuple[nn.Sequential, nn.Sequential]:
+    """The diffusion step's and the context's embeddings (2-layer MLPs, Mish), shared by every noise model."""
+    time_mlp = nn.Sequential(SinusoidalEmbedding(embed_dim), nn.Linear(embed_dim, embed_hidden), nn.Mish(), nn.Linear(embed_hidden, embed_dim))
+    context_mlp = nn.Sequential(nn.Linear(context_dim, embed_hidden), nn.Mish(), nn.Linear(embed_hidden, embed_dim))
+    return time_mlp, context_mlp
+
+
+def condition_embedding(
+    time_mlp: nn.Module, context_mlp: nn.Module, context_dim: int, k: torch.Tensor, z: torch.Tensor | None, context_mask: torch.Tensor | None
+) -> torch.Tensor:
+    """[step embedding, context embedding] per row; the context part is zero where z is None or the
+    row's context_mask is 0 (the unconditional branch of classifier-free guidance)."""
+    B = k.reshape(-1).shape[0]
+    t_emb = time_mlp(k.reshape(B))
+    if z is None:
+        c_emb = torch.zeros(B, t_emb.shape[1], device=t_emb.device, dtype=t_emb.dtype)
+    else:
+        if z.shape != (B, context_dim):
+            raise ValueError(f"context must have shape [{B}, {context_dim}], got {tuple(z.shape)}")
+        c_emb = context_mlp(z)
+        if context_mask is not None:
+            c_emb = c_emb * context_mask.reshape(B, 1).to(c_emb.dtype)
+    return torch.cat([t_emb, c_emb], dim=-1)
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d -> GroupNorm -> Mish."""
 
@@ -74,10 +99,7 @@ class TemporalUnet(nn.Module):
             raise ValueError(f"horizon {horizon} must be divisible by 2^(levels-1) = {2 ** (levels - 1)} for dim_mults={dim_mults}")
         self.horizon, self.transition_dim, self.context_dim = horizon, transition_dim, context_dim
         dims = [transition_dim] + [dim * m for m in dim_mults]
-        self.time_mlp = nn.Sequential(
-            SinusoidalEmbedding(embed_dim), nn.Linear(embed_dim, embed_hidden), nn.Mish(), nn.Linear(embed_hidden, embed_dim)
-        )
-        self.context_mlp = nn.Sequential(nn.Linear(context_dim, embed_hidden), nn.Mish(), nn.Linear(embed_hidden, embed_dim))
+        self.time_mlp, self.context_mlp = condition_mlps(context_dim, embed_dim, embed_hidden)
         cond_dim = 2 * embed_dim
         self.downs = nn.ModuleList()
         for i, (cin, cout) in enumerate(zip(dims[:-1], dims[1:])):
@@ -111,17 +133,7 @@ class TemporalUnet(nn.Module):
         """x[B, H, D], k[B], z[B, E] or None (unconditional), context_mask[B] (1 keep, 0 drop)."""
         if x.dim() != 3 or x.shape[1:] != (self.horizon, self.transition_dim):
             raise ValueError(f"noise model expects x of shape [B, {self.horizon}, {self.transition_dim}], got {tuple(x.shape)}")
-        B = x.shape[0]
-        t_emb = self.time_mlp(k.reshape(B))
-        if z is None:
-            c_emb = torch.zeros(B, t_emb.shape[1], device=x.device, dtype=t_emb.dtype)
-        else:
-            if z.shape != (B, self.context_dim):
-                raise ValueError(f"context must have shape [{B}, {self.context_dim}], got {tuple(z.shape)}")
-            c_emb = self.context_mlp(z)
-            if context_mask is not None:
-                c_emb = c_emb * context_mask.reshape(B, 1).to(c_emb.dtype)
-        emb = torch.cat([t_emb, c_emb], dim=-1)
+        emb = condition_embedding(self.time_mlp, self.context_mlp, self.context_dim, k.reshape(x.shape[0]), z, context_mask)
         h = x.transpose(1, 2)
         skips = []
         for res1, res2, down in cast("list[tuple[nn.Module, nn.Module, nn.Module]]", self.downs):
