@@ -78,11 +78,14 @@ def test_the_untrained_transformer_predicts_zeros_and_learns():
 
 
 def test_the_config_builds_its_network_and_keeps_old_hashes():
-    cfg = make_config("ant-dir", "cpu")
+    cfg = with_overrides(make_config("ant-dir", "cpu"), {"diffusion.network": "unet"})
     assert isinstance(build_noise_model(cfg.diffusion, 27, 8, 64), TemporalUnet)
-    assert with_overrides(cfg, {"diffusion.network": "unet"}).section_hash("diffusion") == cfg.section_hash("diffusion")
+    assert "network" not in cfg.section("diffusion")  # at its neutral value: hashes from before the field stay
+    # a U-Net run's hash ignores the transformer's own fields
+    assert with_overrides(cfg, {"diffusion.tf_width": 256}).section_hash("diffusion") == cfg.section_hash("diffusion")
     tf_cfg = with_overrides(cfg, {"diffusion.network": "transformer", "diffusion.tf_width": 32, "diffusion.tf_heads": 2})
     assert tf_cfg.section_hash("diffusion") != cfg.section_hash("diffusion")
+    assert with_overrides(tf_cfg, {"diffusion.tf_width": 64}).section_hash("diffusion") != tf_cfg.section_hash("diffusion")
     model = build_noise_model(tf_cfg.diffusion, 27, 8, 64)
     assert isinstance(model, PlanTransformer) and model.horizon == 32 and model.transition_dim == 35
     with pytest.raises(ValueError, match="width 30 must be divisible by its 4 heads"):

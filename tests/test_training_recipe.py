@@ -123,11 +123,21 @@ def test_sixteen_step_mujoco_plans_take_the_short_plan_recipe(env):
     assert (d.dim_mults, d.steps, d.lr, d.lr_schedule, d.warmup_steps) == ((1, 2), 20_000, 1e-3, "cosine", 500)
 
 
-@pytest.mark.parametrize("env", ["ant-dir", "hopper-param", "walker-param"])
-def test_longer_mujoco_plans_keep_the_three_level_constant_rate_recipe(env):
+@pytest.mark.parametrize("env", ["ant-dir", "hopper-param", "walker-param", "ant-dir-pearl"])
+def test_longer_mujoco_plans_take_the_plan_transformer(env):
     d = make_config(env, "cpu").diffusion
     assert d.horizon == 32
-    assert (d.dim_mults, d.steps, d.lr, d.lr_schedule) == ((1, 2, 4), 30_000, 5e-4, "constant")
+    assert (d.network, d.tf_width, d.tf_depth, d.tf_heads) == ("transformer", 64, 4, 4)
+    assert (d.steps, d.lr, d.lr_schedule, d.batch_size) == (15_000, 5e-4, "constant", 64)
+
+
+def test_the_unet_recipe_of_the_published_long_plan_tables_keeps_its_hash():
+    """The H = 32 tables published before the transformer preset ran the three-level U-Net for 30k steps:
+    `--diffusion.network unet --diffusion.steps 30000` gives that config, and its hash, again."""
+    cfg = make_config("ant-dir", "cpu")
+    unet = with_overrides(cfg, {"diffusion.network": "unet", "diffusion.steps": 30_000})
+    assert unet.section_hash("data", "context", "diffusion") == "f95bc05835a25f5a"  # runs/tc/ant-dir/preset's, as trained
+    assert (unet.diffusion.dim_mults, unet.diffusion.dim) == ((1, 2, 4), 32)
 
 
 def test_the_short_plan_recipe_leaves_point_robot_and_metaworld_alone():

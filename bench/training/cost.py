@@ -29,6 +29,7 @@ import numpy as np
 
 from metadiffuser.checkpoint import atomic_write_text, read_meta
 from metadiffuser.config import Config
+from metadiffuser.config_compat import diffusion_fields
 from metadiffuser.diagnostics import evaluate_snapshot, snapshot_records
 from metadiffuser.evaluation.report import fraction_of_oracle
 from metadiffuser.presets import make_config
@@ -116,10 +117,14 @@ def carried_provenance(sources: list[tuple[list[str], str, str]]) -> str:
 
 
 def settings_diff(base: Config, other: Config) -> str:
-    """The data and diffusion settings in which `other` differs from `base` (the preset), as flags."""
+    """The data and diffusion settings in which `other` differs from `base` (the preset), as flags:
+    every field its models read, those that hashes leave out at their neutral value too (a preset may
+    move off it), and none of another noise model's."""
     changed = []
     for section in RECIPE_SECTIONS:
-        mine, theirs = base.section(section), other.section(section)
+        mine, theirs = base.to_json()[section], other.to_json()[section]
+        if section == "diffusion":
+            theirs = diffusion_fields(theirs)
         changed += [f"--{section}.{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in theirs.items() if mine.get(k) != v]
     return " ".join(changed) or "(the preset)"
 

@@ -13,7 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from metadiffuser.config_compat import AGENT_ENCODERS, EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, without_neutral
+from metadiffuser.config_compat import AGENT_ENCODERS, EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, diffusion_identity, without_neutral
 
 PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
@@ -230,10 +230,12 @@ class Config:
         return dataclasses.asdict(self)
 
     def section(self, name: str) -> dict:
-        """One section as a dict, without late-added fields that sit at their neutral value (and, for
-        the context, the fields of encoders it does not use)."""
+        """One section as a dict, without late-added fields that sit at their neutral value (and the
+        fields of the encoders, for the context, or noise models, for the diffusion, it does not use)."""
         d = dataclasses.asdict(getattr(self, name))
-        return context_identity(d) if name == "context" else without_neutral(d, LATE_FIELDS.get(name, {}))
+        if name == "context":
+            return context_identity(d)
+        return diffusion_identity(d) if name == "diffusion" else without_neutral(d, LATE_FIELDS.get(name, {}))
 
     def identity(self) -> dict:
         """What the run is, as two configs are compared (a run directory's guard, eval-only checks):

@@ -44,6 +44,23 @@ def context_identity(context: dict) -> dict:
     return {k: v for k, v in without_neutral(context, LATE_FIELDS["context"]).items() if not k.startswith(others)}
 
 
+# Diffusion fields that only one noise model reads (by name prefix): a run on another network leaves them
+# out of its hash, so a preset can change the transformer's size without retraining every U-Net run.
+NETWORK_FIELDS: dict[str, str] = {"transformer": "tf_"}
+
+
+def diffusion_fields(diffusion: dict) -> dict:
+    """A diffusion section (as a dict) without the fields of the noise models it does not build."""
+    others = tuple(prefix for net, prefix in NETWORK_FIELDS.items() if diffusion.get("network", "unet") != net)
+    return {k: v for k, v in diffusion.items() if not k.startswith(others)}
+
+
+def diffusion_identity(diffusion: dict) -> dict:
+    """A diffusion section (as a dict) as checkpoint hashes see it: the late fields at their neutral
+    value and the other noise models' own fields left out."""
+    return without_neutral(diffusion_fields(diffusion), LATE_FIELDS["diffusion"])
+
+
 def without_neutral(d: dict, neutral: dict) -> dict:
     """`d` without the fields that sit at their neutral value (LATE_FIELDS, EVAL_ADDED_FIELDS)."""
     return {k: v for k, v in d.items() if not (k in neutral and v == neutral[k])}

@@ -105,8 +105,9 @@ QUICK_MANY_TASKS = {"data.episodes_per_task": 1}  # Meta-World's 50 training goa
 # MuJoCo families on 2 CPU cores: 200-step episodes and 16-32-step plans need a deeper U-Net (three
 # levels) and more steps than Point-Robot, and fewer episodes per task. Cost on one of this machine's
 # cores (docs/results/ant-dir.md, docs/results/cheetah-vel.md): Cheetah-Vel (H = 16, SHORT_PLAN_CPU
-# below) ~35 min per seed, Ant-Dir (H = 32) ~3.5 h (collect 9 min once per family, pretrain 12, diffusion 30k steps 2.1 h at
-# 4-6 steps/s, evaluation ~23 min per warm start with DDPM, ~11 with DDIM 10 steps).
+# below) ~35 min per seed, Ant-Dir (H = 32) ~3.5 h with this dict's U-Net (collect 9 min once per family, pretrain 12,
+# diffusion 30k steps 2.1 h at 4-6 steps/s, evaluation ~23 min per warm start with DDPM, ~11 with DDIM 10 steps), ~1.5 h
+# with LONG_PLAN_CPU's transformer below (its 15k steps ~26 min).
 MUJOCO_CPU = {
     "data.episodes_per_task": 20,
     "data.warm_start_episodes": 5,
@@ -144,6 +145,19 @@ SHORT_PLAN_CPU = {
     "diffusion.warmup_steps": 500,
 }
 SHORT_PLAN_HORIZON = 16  # plans this short or shorter take SHORT_PLAN_CPU on the MuJoCo families
+# MuJoCo families that plan further ahead (Ant-Dir, Hopper-Param, Walker-Param: H = 32): the plan transformer
+# (64 wide, 4 blocks, 4 heads; nn/plan_transformer.py) for 15k steps at MUJOCO_CPU's constant 5e-4. On Ant-Dir it
+# scores 345.9 / 337.7 at 15k steps in ~1540 core-seconds per seed (seeds 0 / 1), against the three-level U-Net's
+# 225.1 / 206.3 at equal core-time (its 10k snapshots) and 315.6 at its 30k steps (seed 0, ~6000 core-seconds):
+# the transformer's matrix products cost ~0.7x a U-Net step on this CPU and learn faster per step
+# (docs/results/training-cost.md). Hopper and Walker take it by horizon, unmeasured there.
+LONG_PLAN_CPU = {
+    "diffusion.network": "transformer",
+    "diffusion.tf_width": 64,
+    "diffusion.tf_depth": 4,
+    "diffusion.tf_heads": 4,
+    "diffusion.steps": 15_000,
+}
 # Meta-World ML1 on 2 CPU cores: 500-step episodes of a 39-D robot, 50 train goals. Few episodes per
 # goal (4 per quality; the scripted expert with 0.1 action noise), 2 test episodes per goal, half the
 # MuJoCo preset's training steps (the 39-D robot's plans cost ~1.6x a Cheetah's per step); collect ~7
@@ -234,8 +248,8 @@ def _suite_layers(env: str, family: TaskFamily, preset: str) -> list[dict]:
         if family.suite == "metaworld":
             return [METAWORLD_CPU, *paper_settings]
         if family.suite == "mujoco":
-            short = [SHORT_PLAN_CPU] if fs is not None and fs.horizon <= SHORT_PLAN_HORIZON else []
-            return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + paper_settings + short
+            by_horizon = [] if fs is None else [SHORT_PLAN_CPU if fs.horizon <= SHORT_PLAN_HORIZON else LONG_PLAN_CPU]
+            return [MUJOCO_CPU] + ([FEW_TASKS_CPU] if n_train < 10 else []) + paper_settings + by_horizon
         return analytic  # Point-Robot: the schema's defaults plus diverse expert data
     return [PAPER] + analytic + ([PAPER_MUJOCO] if family.suite == "mujoco" else []) + paper_settings + [PAPER_TD.get(env, {})]
 
