@@ -42,7 +42,6 @@ class TableCost:
 
     def text(self) -> str:
         """One sentence for a table's footer."""
-        hours = _hours
         notes = []
         if self.untimed_collections:
             notes.append(f"{self.untimed_collections} collection(s) made before collections were timed are not counted")
@@ -50,8 +49,8 @@ class TableCost:
             notes.append(f"{self.estimated_evaluations} evaluation(s) made before evaluations were timed count their planner's time only")
         tail = f" ({'; '.join(notes)})" if notes else ""
         return (
-            f"Cost: {hours(self.total)} core-hours (collection {hours(self.collect)}, training {hours(self.train)}, evaluation "
-            f"{hours(self.evaluate)}): each stage's wall seconds x its threads, for everything the rows read{tail}."
+            f"Cost: {_hours(self.total)} core-hours (collection {_hours(self.collect)}, training {_hours(self.train)}, evaluation "
+            f"{_hours(self.evaluate)}): each stage's wall seconds x its threads, for everything the rows read{tail}."
         )
 
 

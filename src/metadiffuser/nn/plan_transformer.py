@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from metadiffuser.nn.temporal_unet import condition_embedding, condition_mlps
+from metadiffuser.nn.conditioning import ConditionedNoiseModel
 
 
 def zero_linear(cin: int, cout: int) -> nn.Linear:
@@ -47,7 +47,7 @@ class AdaLNBlock(nn.Module):
         return h + gate2 * self.mlp(x)
 
 
-class PlanTransformer(nn.Module):
+class PlanTransformer(ConditionedNoiseModel):
     """eps_theta(x_k, k, z) or x0_theta(x_k, k, z) over H tokens; output has the shape of x (the NoiseModel protocol)."""
 
     def __init__(
@@ -61,10 +61,8 @@ class PlanTransformer(nn.Module):
         embed_dim: int = 64,
         embed_hidden: int = 256,
     ):
-        super().__init__()
-        self.horizon, self.transition_dim, self.context_dim = horizon, transition_dim, context_dim
-        self.time_mlp, self.context_mlp = condition_mlps(context_dim, embed_dim, embed_hidden)
-        cond_dim = 2 * embed_dim
+        super().__init__(horizon, transition_dim, context_dim, embed_dim, embed_hidden)
+        cond_dim = self.cond_dim
         self.embed = nn.Linear(transition_dim, width)
         self.position = nn.Parameter(torch.zeros(1, horizon, width))
         nn.init.normal_(self.position, std=0.02)
@@ -75,9 +73,7 @@ class PlanTransformer(nn.Module):
 
     def forward(self, x: torch.Tensor, k: torch.Tensor, z: torch.Tensor | None = None, context_mask: torch.Tensor | None = None) -> torch.Tensor:
         """x[B, H, D], k[B], z[B, E] or None (unconditional), context_mask[B] (1 keep, 0 drop)."""
-        if x.dim() != 3 or x.shape[1:] != (self.horizon, self.transition_dim):
-            raise ValueError(f"noise model expects x of shape [B, {self.horizon}, {self.transition_dim}], got {tuple(x.shape)}")
-        cond = condition_embedding(self.time_mlp, self.context_mlp, self.context_dim, k.reshape(x.shape[0]), z, context_mask)
+        cond = self.condition(x, k, z, context_mask)
         h = self.embed(x) + self.position
         for block in self.blocks:
             h = block(h, cond)
