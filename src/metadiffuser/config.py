@@ -233,9 +233,8 @@ class Config:
         """One section as a dict, without late-added fields that sit at their neutral value (and the
         fields of the encoders, for the context, or noise models, for the diffusion, it does not use)."""
         d = dataclasses.asdict(getattr(self, name))
-        if name == "context":
-            return context_identity(d)
-        return diffusion_identity(d) if name == "diffusion" else without_neutral(d, LATE_FIELDS.get(name, {}))
+        identity = {"context": context_identity, "diffusion": diffusion_identity}.get(name)
+        return identity(d) if identity else without_neutral(d, LATE_FIELDS.get(name, {}))
 
     def identity(self) -> dict:
         """What the run is, as two configs are compared (a run directory's guard, eval-only checks):

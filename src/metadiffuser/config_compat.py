@@ -40,8 +40,7 @@ AGENT_ENCODERS: dict[str, str] = {"focal": "focal", "corro": "corro"}
 def context_identity(context: dict) -> dict:
     """A context section (as a dict) as checkpoint hashes see it: the late fields at their neutral
     value and the other encoders' own fields left out."""
-    others = tuple(prefix for enc, prefix in ENCODER_FIELDS.items() if context.get("encoder") != enc)
-    return {k: v for k, v in without_neutral(context, LATE_FIELDS["context"]).items() if not k.startswith(others)}
+    return without_neutral(without_others(context, context.get("encoder"), ENCODER_FIELDS), LATE_FIELDS["context"])
 
 
 # Diffusion fields that only one noise model reads (by name prefix): a run on another network leaves them
@@ -51,8 +50,14 @@ NETWORK_FIELDS: dict[str, str] = {"transformer": "tf_"}
 
 def diffusion_fields(diffusion: dict) -> dict:
     """A diffusion section (as a dict) without the fields of the noise models it does not build."""
-    others = tuple(prefix for net, prefix in NETWORK_FIELDS.items() if diffusion.get("network", "unet") != net)
-    return {k: v for k, v in diffusion.items() if not k.startswith(others)}
+    return without_others(diffusion, diffusion.get("network", "unet"), NETWORK_FIELDS)
+
+
+def without_others(d: dict, chosen: object, own_fields: dict[str, str]) -> dict:
+    """`d` without the fields (by name prefix, `own_fields[component]`) of every component but `chosen`:
+    the encoders of a context section, the noise models of a diffusion section."""
+    others = tuple(prefix for name, prefix in own_fields.items() if name != chosen)
+    return {k: v for k, v in d.items() if not k.startswith(others)}
 
 
 def diffusion_identity(diffusion: dict) -> dict:
