@@ -302,3 +302,24 @@ def test_seeds_evaluated_as_jobs_of_their_own_give_the_results_of_one_evaluation
     run.results()[0].unlink()
     pipeline.evaluate(cfg, run, log=lambda *_: None, progress=False)
     assert run.results()[0].read_bytes() == gathered
+
+
+def test_a_table_made_with_fewer_seeds_keeps_the_other_cached_seeds(tmp_path):
+    """A rerun with fewer seeds under a new results tag (here: fewer warm starts than the run's own)
+    tabulates every seed whose evaluation with those settings is cached, not only the ones asked for;
+    a setting nobody evaluated yet gives the seeds asked for alone."""
+    from metadiffuser.experiments.definitions import Arm, Experiment
+    from metadiffuser.experiments.runner import run_experiment
+
+    exp = Experiment("tiny", "main", "one arm", (Arm("MetaDiffuser"),))
+    cfg = with_overrides(make_config("point-robot", "quick"), {"threads": 1, "eval.episodes_per_task": 1, "eval.warm_starts": ("expert", "random"), "seeds": (0, 1)})
+    out = tmp_path / "exp"
+    quiet = lambda *a, **k: None  # noqa: E731
+    assert run_experiment(exp, cfg, out, log=quiet, progress=False)[0]["seeds"] == 2
+    (out / "base" / "seed_5").mkdir()  # a seed folder with nothing evaluated is not a cached seed
+    fewer = with_overrides(cfg, {"eval.warm_starts": ("expert",), "seeds": (0,)})
+    row = run_experiment(exp, fewer, out, log=quiet, progress=False)[0]
+    tagged = out / "base" / "results-warm_starts-expert.json"
+    assert row["seeds"] == 2 and sorted(r["seed"] for r in json.loads(tagged.read_text())) == [0, 1]
+    new = with_overrides(fewer, {"planner.lam": 2.0})  # not evaluated before: seed 0 is evaluated, alone
+    assert run_experiment(exp, new, out, log=quiet, progress=False)[0]["seeds"] == 1

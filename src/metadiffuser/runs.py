@@ -49,6 +49,11 @@ class RunDir:
     def seed_dir(self, seed: int) -> Path:
         return self.root / f"seed_{seed}"
 
+    def seed_dirs(self) -> list[int]:
+        """The seeds that have a folder in this run, in order (trained or not)."""
+        names = (p.name.removeprefix("seed_") for p in self.root.glob("seed_*") if p.is_dir())
+        return sorted(int(n) for n in names if n.isdigit())
+
     def ckpt(self, seed: int, name: str) -> Path:
         """A stage checkpoint: context, diffusion (the plan generator, CVAE included), prompt_dt."""
         return self.seed_dir(seed) / f"{name}.safetensors"

@@ -92,3 +92,18 @@ class EvaluationCache:
                 pass
             self.entries = {**self._read(), **self.entries, key: {"record": record, "timing": timing}}
             atomic_write_text(self.path, json.dumps({"format": FORMAT, "entries": self.entries}, indent=1))
+
+
+def cached_seeds(cfg: Config, run: RunDir, sections: tuple[str, ...]) -> tuple[int, ...]:
+    """The run's seeds whose evaluation with cfg's settings is in the cache for every warm start of
+    cfg (its models unchanged since): the seeds a results file can show beside the ones asked for at
+    no cost, so that a table made with fewer seeds than were evaluated keeps all of them."""
+    cache = EvaluationCache(run.root / "evaluations.json")
+    if not cache.entries:
+        return ()
+    found = []
+    for seed in run.seed_dirs():
+        keys = evaluation_keys(cfg, run, seed, sections)
+        if keys and all(cache.get(k) is not None for k in keys.values()):
+            found.append(seed)
+    return tuple(found)

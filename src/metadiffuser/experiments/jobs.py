@@ -34,6 +34,7 @@ from pathlib import Path
 from metadiffuser import pipeline
 from metadiffuser.config import RUNTIME_KEYS, Config, identity_diff
 from metadiffuser.config_compat import planner_identity
+from metadiffuser.evaluation.cache import cached_seeds
 from metadiffuser.evaluation.report import read_results
 from metadiffuser.methods.registry import agent_of
 from metadiffuser.runs import RunDir, load_config, reuse_from, save_config
@@ -164,6 +165,15 @@ def evaluation_jobs(cfg: Config, root: Path, tag: str, trained: dict[int, str]) 
     return [*per_seed, Job("evaluate", cfg, root, tag=tag, deps=tuple(j.key for j in per_seed))]
 
 
+def with_cached_seeds(cfg: Config, run: RunDir) -> Config:
+    """cfg with the run's other seeds added whose evaluations with cfg's settings are all cached:
+    the gathering job writes them into the results file too, so an experiment run with `--arm-seeds 0`
+    on an arm trained and evaluated at 3 seeds (or under a new tag that the evaluation cache already
+    covers) tabulates all 3 instead of overwriting the file with one."""
+    extra = [s for s in cached_seeds(cfg, run, agent_of(cfg).sections) if s not in cfg.seeds]
+    return replace(cfg, seeds=tuple(sorted((*cfg.seeds, *extra)))) if extra else cfg
+
+
 def tagged_evaluation(cfg: Config, base: Path, tag: str) -> list[Job]:
     """An eval-only arm: the base run's models with other planner / evaluation settings."""
     return evaluation_jobs(cfg, base, tag, {s: train_job_keys(cfg, base, s)[-1] for s in cfg.seeds})
@@ -191,8 +201,9 @@ def execute(job: Job, log: Log = print, progress: bool = True) -> str:
         if not have_results(run.results(job.tag)[0], replace(job.cfg, seeds=(job.seed,))):
             pipeline.evaluate_seed(job.cfg, run, job.seed, tag=job.tag, log=log, progress=progress)
     elif job.kind == "evaluate":
-        if not have_results(run.results(job.tag)[0], job.cfg):
-            pipeline.evaluate(job.cfg, run, tag=job.tag, log=log, progress=progress)
+        cfg = with_cached_seeds(job.cfg, run)
+        if not have_results(run.results(job.tag)[0], cfg):
+            pipeline.evaluate(cfg, run, tag=job.tag, log=log, progress=progress)
     else:
         raise ValueError(f"unknown job kind {job.kind!r}")
     return job.key
