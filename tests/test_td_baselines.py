@@ -173,3 +173,29 @@ def test_quick_run_end_to_end(tmp_path, capsys, agent):
     first = (out / "results.json").read_bytes()
     assert main(["run", "--out", str(out), "--quiet"]) == 0  # resumes: every stage skips
     assert "skipping" in capsys.readouterr().out and (out / "results.json").read_bytes() == first
+
+
+def test_z_standardisation_is_fitted_on_the_bank_kept_in_the_checkpoint_and_applied_at_meta_test(tmp_path):
+    """`--td.z-norm`: BRAC reads z standardised by the training z bank's per-dimension statistics, and
+    the meta-test policy divides the inferred z by the same ones (read back from the checkpoint)."""
+    from safetensors.torch import load_file
+
+    from metadiffuser.methods.registry import agent_of
+    from metadiffuser.methods.td_agent import z_normalizer
+    from metadiffuser.presets import make_config
+    from metadiffuser.runs import RunDir, load_config
+
+    bank = torch.randn(3, 5, 4, generator=torch.Generator().manual_seed(0)) * torch.tensor([0.01, 0.1, 1.0, 10.0]) + 2.0
+    zn = z_normalizer(bank)
+    flat = zn.normalize(bank).reshape(-1, 4)
+    assert torch.allclose(flat.mean(0), torch.zeros(4), atol=1e-5) and torch.allclose(flat.std(0, unbiased=False), torch.ones(4), atol=1e-4)
+    out = tmp_path / "corro"
+    assert main(["run", "--preset", "quick", "--agent", "corro", "--td.z-norm", "True", "--eval.warm_starts", "expert", "--out", str(out), "--quiet"]) == 0
+    tensors = load_file(out / "seed_0" / "corro.safetensors")
+    assert {"z_norm.mean", "z_norm.std"} <= set(tensors)
+    cfg = load_config(RunDir(out))
+    assert cfg.td.z_norm and cfg.section("td")["z_norm"] is True and "z_norm" not in make_config("point-robot", "quick").section("td")
+    agent = agent_of(cfg).load(cfg, RunDir(out), 0, torch.device("cpu"))
+    z = torch.randn(2, cfg.context.z_dim)
+    want = (z - tensors["z_norm.mean"]) / tensors["z_norm.std"]
+    assert torch.allclose(agent.policy_for(z, 3).z, want.repeat_interleave(3, 0))

@@ -118,6 +118,10 @@ class DiffusionConfig:
     ema_start: int = 500  # until this step the EMA copies the weights instead of averaging them
     z_bank: int = 64  # contexts per train task, each from a random set of windows, to condition on
     z_windows: int = 8  # windows per bank context
+    # standardise z per dimension (mean and std over the training tasks' z bank) before BRAC's networks
+    # read it, so an encoder whose z spread is small beside the normalised states (CORRO's unit vectors)
+    # is read at the scale of one whose spread is large (FOCAL's); the statistics go in the checkpoint
+    z_norm: bool = False
     # the plan generator: the conditional diffusion model, or the paper's CVAE-Planner baseline
     # (same windows, z bank, batch, steps and lr; the fields below apply to it only)
     generator: Literal["diffusion", "cvae"] = "diffusion"
@@ -201,6 +205,10 @@ class TDConfig:
     reward_scale: float = 1.0
     z_bank: int = 64  # contexts per training task the agent is conditioned on
     z_windows: int = 8  # windows per bank context
+    # standardise z per dimension (mean and std over the training tasks' z bank) before BRAC's networks
+    # read it, so an encoder whose z spread is small beside the normalised states (CORRO's unit vectors)
+    # is read at the scale of one whose spread is large (FOCAL's); the statistics go in the checkpoint
+    z_norm: bool = False
 
 
 @dataclass(frozen=True)

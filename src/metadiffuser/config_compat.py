@@ -22,6 +22,7 @@ LATE_FIELDS: dict[str, dict] = {
         "lr_schedule": "constant", "warmup_steps": 0, "lr_final": 0.1, "loss_weighting": "uniform", "snr_gamma": 5.0,
         "network": "unet", "tf_width": 128, "tf_depth": 4, "tf_heads": 4,
     },
+    "td": {"z_norm": False},
 }
 
 # Planner and eval fields added after evaluations were cached, with the value that reproduces the code

@@ -76,12 +76,14 @@ def transitions_of(datasets: list[TaskDataset], task_ids: list[int], obs_norm: N
 class TDAgent:
     """A trained TD baseline as an evaluation Agent."""
 
-    def __init__(self, cfg: Config, actor: TanhGaussianPolicy, context: ContextModel, norms: TrajectoryNormalizers, obs_dim: int, act_dim: int):
-        self.cfg, self.actor, self.context, self.norms = cfg, actor, context, norms
+    def __init__(self, cfg: Config, actor: TanhGaussianPolicy, context: ContextModel, norms: TrajectoryNormalizers, obs_dim: int, act_dim: int, z_norm: Normalizer | None = None):
+        self.cfg, self.actor, self.context, self.norms, self.z_norm = cfg, actor, context, norms, z_norm
         self.obs_dim, self.act_dim = obs_dim, act_dim
 
     def policy_for(self, z: torch.Tensor, episodes_per_task: int) -> BracPolicy:
-        """The batch policy for given task contexts z [n_tasks, z_dim] (env i: task i // E)."""
+        """The batch policy for given task contexts z [n_tasks, z_dim] (env i: task i // E), standardised
+        as the z bank was in training (`td.z_norm`)."""
+        z = self.z_norm.normalize(z) if self.z_norm is not None else z
         return BracPolicy(self.actor, self.norms.obs, z.repeat_interleave(episodes_per_task, 0))
 
     def policy(self, warm: list[TaskDataset], episodes_per_task: int, generator: torch.Generator) -> BracPolicy:
@@ -90,6 +92,13 @@ class TDAgent:
 
 
 ENCODER_OF = AGENT_ENCODERS  # each TD agent and the encoder it fixes
+Z_NORM = "z_norm"  # checkpoint prefix of the z standardisation (`td.z_norm`)
+
+
+def z_normalizer(z_bank: torch.Tensor) -> Normalizer:
+    """Per-dimension mean and std of every z in the bank [n_tasks, size, z_dim]: what `td.z_norm`
+    divides z by, in training and at meta-test alike."""
+    return Normalizer.fit(z_bank.detach().cpu().numpy())
 
 
 def context_name(agent: str) -> str:
@@ -126,9 +135,12 @@ def _spec(name: str) -> AgentSpec:
         z_bank = learned_z_bank(context, windows, len(tasks), len(cfg.context.train_qualities), cfg.td.z_bank, cfg.td.z_windows, gen)
         datasets = [ds for q in cfg.td.train_qualities for ds in load_datasets(run.data, family, tasks, q)]
         data = transitions_of(datasets, [k % len(tasks) for k in range(len(datasets))], norms.obs)  # quality-major
+        z_norm = z_normalizer(z_bank) if cfg.td.z_norm else None
+        z_bank = z_norm.normalize(z_bank) if z_norm is not None else z_bank
         with job.training(gen) as rt:
             model = train_brac(cfg.td, data, z_bank, Brac(family.obs_dim, family.act_dim, cfg.context.z_dim, cfg.td), rt)
-            job.save({**module_tensors(model.policy, "policy"), **norms.state_dict()}, job.meta(family, rt.seconds(), alpha=float(model.alpha)))
+            extra = z_norm.state_dict(Z_NORM) if z_norm is not None else {}
+            job.save({**module_tensors(model.policy, "policy"), **norms.state_dict(), **extra}, job.meta(family, rt.seconds(), alpha=float(model.alpha)))
 
     def load(cfg: Config, run: RunDir, seed: int, device: torch.device) -> TDAgent:
         cfg = agent_config(cfg, encoder)
@@ -137,7 +149,8 @@ def _spec(name: str) -> AgentSpec:
         policy = TanhGaussianPolicy(meta["obs_dim"], meta["act_dim"], cfg.context.z_dim, cfg.td.hidden, cfg.td.layers)
         load_module(policy, tensors, "policy")
         family = family_of(cfg)
-        return TDAgent(cfg, policy.to(device).eval(), context, TrajectoryNormalizers.from_state_dict(tensors), family.obs_dim, family.act_dim)
+        z_norm = Normalizer.from_state_dict(tensors, Z_NORM) if cfg.td.z_norm else None
+        return TDAgent(cfg, policy.to(device).eval(), context, TrajectoryNormalizers.from_state_dict(tensors), family.obs_dim, family.act_dim, z_norm)
 
     return AgentSpec(name, sections=SECTIONS, stages=(("pretrain", pretrain), ("train", train)), load=load, method=lambda cfg: name)
 
