@@ -75,25 +75,27 @@ def test_a_config_json_written_before_a_field_reads_it_at_its_neutral_value():
 
 
 def test_a_run_written_before_a_field_still_matches_todays_config_where_the_field_does_not_act(tmp_path):
-    """An old MetaDiffuser run lacks CORRO's late fields; it reads them at their neutral values, which
-    differ from today's defaults, yet today's config is the same run (the guard compares identities).
-    An old CORRO run (the agent, whose own encoder is CORRO whatever `context.encoder` says, or
-    Ours+CORRO) differs from today's CORRO defaults, and the guard says so."""
+    """An old MetaDiffuser run lacks CORRO's and the TD agents' late fields; it reads them at their neutral
+    values, which differ from today's defaults, yet today's config is the same run (the guard compares
+    identities, and a planner reads neither CORRO's fields nor the td section). An old CORRO run (the
+    agent, whose own encoder is CORRO whatever `context.encoder` says, or Ours+CORRO) differs from
+    today's CORRO defaults, and an old FOCAL run from today's td.z_norm; the guard says where."""
     from metadiffuser.runs import RunDir, save_config
 
-    for agent, encoder, same in (("planner", "learned", True), ("corro", "learned", False), ("planner", "corro", False)):
+    cases = (("planner", "learned", None), ("corro", "learned", "context, td"), ("planner", "corro", "context"), ("focal", "learned", "td"))
+    for agent, encoder, differs in cases:
         today = make_config("point-robot", "cpu")
         today = dataclasses.replace(today, agent=agent, context=dataclasses.replace(today.context, encoder=encoder))
         d = json.loads(json.dumps(today.to_json()))
-        del d["context"]["corro_anchor"], d["context"]["corro_negatives_of"]
+        del d["context"]["corro_anchor"], d["context"]["corro_negatives_of"], d["td"]["z_norm"]
         run = RunDir(tmp_path / f"{agent}-{encoder}")
         run.root.mkdir()
         run.config.write_text(json.dumps(d))
-        if same:
+        if differs is None:
             save_config(run, dataclasses.replace(today, seeds=(0, 1)))
             assert json.loads(run.config.read_text())["seeds"] == [0, 1]
         else:
-            with pytest.raises(ValueError, match="another config.*context"):
+            with pytest.raises(ValueError, match=f"another config \\(differs in: {differs}\\)"):
                 save_config(run, today)
             assert json.loads(run.config.read_text()) == d  # nothing written over
 

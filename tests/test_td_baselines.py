@@ -176,10 +176,11 @@ def test_quick_run_end_to_end(tmp_path, capsys, agent):
 
 
 def test_z_standardisation_is_fitted_on_the_bank_kept_in_the_checkpoint_and_applied_at_meta_test(tmp_path):
-    """`--td.z-norm`: BRAC reads z standardised by the training z bank's per-dimension statistics, and
+    """`td.z_norm` (the default): BRAC reads z standardised by the training z bank's per-dimension statistics, and
     the meta-test policy divides the inferred z by the same ones (read back from the checkpoint)."""
     from safetensors.torch import load_file
 
+    from metadiffuser.config import with_overrides
     from metadiffuser.methods.registry import agent_of
     from metadiffuser.methods.td_agent import z_normalizer
     from metadiffuser.presets import make_config
@@ -190,11 +191,12 @@ def test_z_standardisation_is_fitted_on_the_bank_kept_in_the_checkpoint_and_appl
     flat = zn.normalize(bank).reshape(-1, 4)
     assert torch.allclose(flat.mean(0), torch.zeros(4), atol=1e-5) and torch.allclose(flat.std(0, unbiased=False), torch.ones(4), atol=1e-4)
     out = tmp_path / "corro"
-    assert main(["run", "--preset", "quick", "--agent", "corro", "--td.z-norm", "True", "--eval.warm_starts", "expert", "--out", str(out), "--quiet"]) == 0
+    assert main(["run", "--preset", "quick", "--agent", "corro", "--eval.warm_starts", "expert", "--out", str(out), "--quiet"]) == 0  # on by default
     tensors = load_file(out / "seed_0" / "corro.safetensors")
     assert {"z_norm.mean", "z_norm.std"} <= set(tensors)
     cfg = load_config(RunDir(out))
-    assert cfg.td.z_norm and cfg.section("td")["z_norm"] is True and "z_norm" not in make_config("point-robot", "quick").section("td")
+    off = with_overrides(make_config("point-robot", "quick"), {"td.z_norm": False})
+    assert cfg.td.z_norm and cfg.section("td")["z_norm"] is True and "z_norm" not in off.section("td")  # runs made before it keep their hash
     agent = agent_of(cfg).load(cfg, RunDir(out), 0, torch.device("cpu"))
     z = torch.randn(2, cfg.context.z_dim)
     want = (z - tensors["z_norm.mean"]) / tensors["z_norm.std"]

@@ -13,7 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from metadiffuser.config_compat import AGENT_ENCODERS, EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, diffusion_identity, without_neutral
+from metadiffuser.config_compat import AGENT_ENCODERS, AGENT_ONLY_SECTIONS, EVAL_ADDED_FIELDS, LATE_FIELDS, context_identity, diffusion_identity, without_neutral
 
 PRESETS = ("quick", "cpu", "paper")  # their values: metadiffuser.presets
 
@@ -118,10 +118,6 @@ class DiffusionConfig:
     ema_start: int = 500  # until this step the EMA copies the weights instead of averaging them
     z_bank: int = 64  # contexts per train task, each from a random set of windows, to condition on
     z_windows: int = 8  # windows per bank context
-    # standardise z per dimension (mean and std over the training tasks' z bank) before BRAC's networks
-    # read it, so an encoder whose z spread is small beside the normalised states (CORRO's unit vectors)
-    # is read at the scale of one whose spread is large (FOCAL's); the statistics go in the checkpoint
-    z_norm: bool = False
     # the plan generator: the conditional diffusion model, or the paper's CVAE-Planner baseline
     # (same windows, z bank, batch, steps and lr; the fields below apply to it only)
     generator: Literal["diffusion", "cvae"] = "diffusion"
@@ -207,8 +203,9 @@ class TDConfig:
     z_windows: int = 8  # windows per bank context
     # standardise z per dimension (mean and std over the training tasks' z bank) before BRAC's networks
     # read it, so an encoder whose z spread is small beside the normalised states (CORRO's unit vectors)
-    # is read at the scale of one whose spread is large (FOCAL's); the statistics go in the checkpoint
-    z_norm: bool = False
+    # is read at the scale of one whose spread is large (FOCAL's); the statistics go in the checkpoint.
+    # On: CORRO +212 on Cheetah-Dir, +112 on Ant-Dir (seed 0), FOCAL -22 / +5 (docs/results/baselines.md)
+    z_norm: bool = True
 
 
 @dataclass(frozen=True)
@@ -247,13 +244,15 @@ class Config:
     def identity(self) -> dict:
         """What the run is, as two configs are compared (a run directory's guard, eval-only checks):
         each section as its hashes see it (`section`), the other settings as they are, the runtime
-        keys left out. So a field that does not act on this run (another encoder's, or one at its
-        neutral value) never makes an old run differ from today's config. A TD agent (focal, corro)
+        keys and the sections its agent never reads (`AGENT_ONLY_SECTIONS`) left out. So a field that does
+        not act on this run (another encoder's, another agent's, or one at its neutral value) never makes
+        an old run differ from today's config. A TD agent (focal, corro)
         trains the encoder it is named for, whatever `context.encoder` says, so that encoder's fields count."""
         sections, cfg = config_sections(), self
         if self.agent in AGENT_ENCODERS:
             cfg = dataclasses.replace(self, context=dataclasses.replace(self.context, encoder=typing.cast(Any, AGENT_ENCODERS[self.agent])))
-        return {k: (cfg.section(k) if k in sections else v) for k, v in cfg.to_json().items() if k not in RUNTIME_KEYS}
+        unread = {name for name, agents in AGENT_ONLY_SECTIONS.items() if self.agent not in agents}
+        return {k: (cfg.section(k) if k in sections else v) for k, v in cfg.to_json().items() if k not in RUNTIME_KEYS and k not in unread}
 
     def section_hash(self, *names: str) -> str:
         """Hash of the named sections plus the env: a checkpoint records what it was trained with."""

@@ -22,7 +22,7 @@ LATE_FIELDS: dict[str, dict] = {
         "lr_schedule": "constant", "warmup_steps": 0, "lr_final": 0.1, "loss_weighting": "uniform", "snr_gamma": 5.0,
         "network": "unet", "tf_width": 128, "tf_depth": 4, "tf_heads": 4,
     },
-    "td": {"z_norm": False},
+    "td": {"z_norm": False},  # the TD runs before z standardisation
 }
 
 # Planner and eval fields added after evaluations were cached, with the value that reproduces the code
@@ -33,6 +33,9 @@ EVAL_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"lower_order_fina
 # Context fields that only one encoder reads (by name prefix): a run on another encoder leaves them out
 # of its hash, so their defaults can change (CORRO's anchors) without retraining every other run.
 ENCODER_FIELDS: dict[str, str] = {"corro": "corro_", "focal": "focal_"}
+# Sections that only some agents read: a run of another agent leaves them out of its identity, so a
+# change to the TD baselines' defaults (or Prompt-DT's) never makes a planner run differ from today's config.
+AGENT_ONLY_SECTIONS: dict[str, tuple[str, ...]] = {"td": ("focal", "corro"), "prompt_dt": ("prompt-dt",)}
 # The TD agents (methods.td_agent) and the encoder each trains whatever context.encoder says: a run of
 # one is compared and hashed with that encoder's fields.
 AGENT_ENCODERS: dict[str, str] = {"focal": "focal", "corro": "corro"}
