@@ -121,6 +121,34 @@ def test_cli_reports_a_busy_stage_in_one_line(tmp_path, capsys):
     assert "error: pretrain of" in err and "already running in another process" in err and "Traceback" not in err
 
 
+def test_an_evaluation_meta_tests_while_another_process_writes_results_and_then_waits_its_turn(tmp_path):
+    """Two `run --seeds s` on one run directory: the results files are written by one process at a
+    time, but a held results lock neither stops another seed's meta-test nor fails it; it waits."""
+    import json
+
+    from metadiffuser import pipeline
+    from metadiffuser.config import with_overrides
+    from metadiffuser.resume import StageLock
+    from metadiffuser.runs import RunDir
+
+    cfg = with_overrides(make_config("point-robot", "quick"), {"seeds": (0,), "threads": 1, "eval.warm_starts": ("expert",), "eval.episodes_per_task": 1})
+    run = RunDir(tmp_path / "run")
+    pipeline.run_all(cfg, run.root, log=lambda *_: None, progress=False)
+    (run.root / "evaluations.json").unlink()  # so seed 0 is meta-tested again
+    run.results()[0].unlink()
+    held = StageLock(run.root / "evaluate.lock", "another process's results").__enter__()
+    log: list[str] = []
+
+    def record(line: str) -> None:
+        log.append(line)
+        if line.startswith("waiting for"):
+            held.__exit__(None, None, None)  # the other process finishes writing
+
+    records = pipeline.evaluate(cfg, run, log=record, progress=False)
+    assert log[0].startswith("[evaluate] seed 0 expert:") and log[1].startswith("waiting for the results of") and len(log) == 2
+    assert [r["seed"] for r in json.loads(run.results()[0].read_text())] == [r["seed"] for r in records] == [0]
+
+
 def _try_lock(path, q):
     from metadiffuser.resume import StageBusy, StageLock
 

@@ -89,7 +89,7 @@ def stage_main(stage: str, argv: list[str]) -> int:
     progress = not known.quiet
     if stage == "run":
         records = pipeline.run_all(cfg, run.root, force=known.force, progress=progress, reuse=known.reuse)
-        print(pipeline.write_report(cfg, run, records))
+        print(pipeline.results_table(records))
         print(f"\nrun directory: {run.root}")
         return 0
 
@@ -111,7 +111,7 @@ def stage_main(stage: str, argv: list[str]) -> int:
             print("metadiffuser evaluate: these settings differ from the run's config.json; give --tag NAME so results.json is kept", file=sys.stderr)
             return 2
         records = pipeline.evaluate(cfg, run, tag=known.tag, progress=progress)
-        print(pipeline.write_report(cfg, run, records, known.tag))
+        print(pipeline.results_table(records))
     return 0
 
 

@@ -180,9 +180,12 @@ def evaluate_seed(cfg: Config, run: RunDir, seed: int, tag: str = "", log: Log =
     return _evaluate_one_seed(cfg, run, seed, tag, _MetaTest(cfg, run), log, progress)[0]
 
 
-@locked("evaluate")
 def evaluate(cfg: Config, run: RunDir, tag: str = "", log: Log = print, progress: bool = True) -> list[dict]:
-    """Every seed's meta-test (cached ones kept) -> results[-tag].json, report and csv."""
+    """Every seed's meta-test (cached ones kept) -> results[-tag].json, report and csv.
+
+    Each seed is locked on its own while it is meta-tested, so processes evaluating other seeds of
+    the same run (two `run --seeds s` side by side) go on at once; only the writing of the results
+    files is run-wide, and a process that finds it taken waits its turn instead of failing."""
     _check_snapshot(cfg)
     shared = _MetaTest(cfg, run)
     records, timings = [], []
@@ -190,17 +193,24 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log: Log = print, progress
         recs, times = _evaluate_one_seed(cfg, run, seed, tag, shared, log, progress)
         records += recs
         timings += times
-    # wall-clock numbers live apart from the results, so equal seeds give identical results.json
-    atomic_write_text(run.timings(tag), json.dumps(timings, indent=2))
-    write_report(cfg, run, records, tag)
+    with StageLock(run.root / f"evaluate{'-' + tag if tag else ''}.lock", f"the results of {run.root}", wait=True, log=log):
+        # wall-clock numbers live apart from the results, so equal seeds give identical results.json
+        atomic_write_text(run.timings(tag), json.dumps(timings, indent=2))
+        write_report(cfg, run, records, tag)
     return records
+
+
+def results_table(records: list[dict]) -> str:
+    """The Markdown table of a run's evaluation records (one row per method and warm start)."""
+    rows = summarize(records)
+    return markdown_table(rows, summary_columns(rows))
 
 
 def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -> str:
     rpath, mpath, cpath = run.results(tag)
     write_results(rpath, records)
     rows = summarize(records)
-    table = markdown_table(rows, summary_columns(rows))
+    table = results_table(records)
     atomic_write_text(cpath, csv_table(rows, summary_columns(rows)))
     timing = json.loads(run.timings(tag).read_text()) if run.timings(tag).exists() else []
     ms = float(np.mean([t["ms_per_step"] for t in timing])) if timing else float("nan")

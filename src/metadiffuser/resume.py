@@ -247,12 +247,14 @@ class StageBusy(RuntimeError):
 
 
 class StageLock:
-    """An exclusive, non-blocking lock on one stage of a run directory (`<stage>.lock` beside its
-    outputs), so two processes started on the same run (e.g. two experiments sharing a base)
-    cannot interleave training states or results; the OS drops it if the process dies."""
+    """An exclusive lock on one stage of a run directory (`<stage>.lock` beside its outputs), so two
+    processes started on the same run (e.g. two experiments sharing a base) cannot interleave
+    training states or results; the OS drops it if the process dies. By default a held lock is an
+    error (StageBusy: the other process is doing the same work); `wait=True` queues behind it
+    instead, for short steps that every process must take in turn, such as writing a results file."""
 
-    def __init__(self, path: Path, what: str):
-        self.path, self.what = Path(path), what
+    def __init__(self, path: Path, what: str, wait: bool = False, log: Callable[[str], None] | None = None):
+        self.path, self.what, self.wait, self.log = Path(path), what, wait, log
         self._fh: IO[str] | None = None
 
     def __enter__(self) -> StageLock:
@@ -267,8 +269,16 @@ class StageLock:
         except BlockingIOError:
             fh.seek(0)
             holder = fh.read().strip() or "?"
+            if self.wait:
+                if self.log is not None:
+                    self.log(f"waiting for {self.what}, held by another process (pid {holder}, lock {self.path})")
+                fcntl.flock(fh, fcntl.LOCK_EX)
+                return self._hold(fh)
             fh.close()
             raise StageBusy(f"{self.what} is already running in another process (pid {holder}, lock {self.path}); wait for it or stop it") from None
+        return self._hold(fh)
+
+    def _hold(self, fh: IO[str]) -> StageLock:
         fh.seek(0)
         fh.truncate()
         fh.write(str(os.getpid()))

@@ -98,9 +98,6 @@ def locked(kind: str) -> Callable[[Callable[Concatenate[Config, RunDir, P], R]],
         def wrapper(cfg: Config, run: RunDir, /, *args: P.args, **kwargs: P.kwargs) -> R:
             if kind == "collect":
                 path = run.root / "collect.lock"
-            elif kind == "evaluate":
-                tag = str(kwargs.get("tag", args[0] if args else ""))
-                path = run.root / f"evaluate{'-' + tag if tag else ''}.lock"
             else:
                 seed = kwargs.get("seed", args[0] if args else None)
                 if not isinstance(seed, int):
