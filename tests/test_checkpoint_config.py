@@ -119,3 +119,22 @@ def test_every_family_preset_builds_a_working_planner_network(preset):
             assert (cfg.context.h, cfg.diffusion.horizon, cfg.diffusion.beta, cfg.planner.omega, cfg.planner.lam) == (
                 ps.h, ps.horizon, ps.beta, ps.omega, ps.lam
             ), env
+
+
+def test_dynamics_families_give_corro_sets_of_8_in_every_preset_and_other_encoders_no_new_hash():
+    """CORRO's set size is the family's (8 where tasks differ in dynamics alone, else 1) in every
+    preset; the planner's and FOCAL's context hashes do not read it, so their runs are kept."""
+    for preset in ("quick", "cpu", "paper"):
+        for env, size in (("hopper-param", 8), ("walker-param", 8), ("walker-param-pearl", 8), ("ant-dir", 1), ("cheetah-vel", 1), ("point-robot", 1), ("metaworld-push", 1)):
+            cfg = make_config(env, preset)
+            assert cfg.context.corro_set_size == size, (env, preset)
+            assert cfg.context.targets_per_task >= 2 * size  # the anchor's and the positive's sets
+    hopper = make_config("hopper-param", "cpu")
+    single = dataclasses.replace(hopper, context=dataclasses.replace(hopper.context, corro_set_size=1))
+    for encoder in ("learned", "focal"):
+        enc = {"encoder": encoder} if encoder != "learned" else {}
+        a, b = (dataclasses.replace(c, context=dataclasses.replace(c.context, **enc)) for c in (hopper, single))
+        assert a.section_hash("data", "context") == b.section_hash("data", "context")
+    corro = {"encoder": "corro"}
+    a, b = (dataclasses.replace(c, context=dataclasses.replace(c.context, **corro)) for c in (hopper, single))
+    assert a.section_hash("context") != b.section_hash("context")

@@ -222,13 +222,17 @@ for _name in ("ant-dir", "hopper-param", "walker-param"):
 
 def preset_layers(env: str, preset: str) -> list[dict]:
     """The override layers of `preset` for `env`, in the order they apply: the suite's, then what
-    the family itself declares (observations E must not see, in every preset)."""
+    the family itself declares, in every preset (observations E must not see, CORRO's set size)."""
 
     family = get_family(env)  # fail early on an unknown env name
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {PRESETS}")
-    hidden = [{"context.hidden_obs": family.task_irrelevant_obs}] if family.task_irrelevant_obs else []
-    return _suite_layers(env, family, preset) + hidden
+    own: dict[str, Any] = {}
+    if family.task_irrelevant_obs:
+        own["context.hidden_obs"] = family.task_irrelevant_obs
+    if family.corro_set_size != 1:
+        own["context.corro_set_size"] = family.corro_set_size
+    return _suite_layers(env, family, preset) + ([own] if own else [])
 
 
 def _suite_layers(env: str, family: TaskFamily, preset: str) -> list[dict]:

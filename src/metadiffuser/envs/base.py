@@ -72,6 +72,11 @@ class TaskFamily(abc.ABC):
     # depend on (Meta-World reach's resting puck). Left visible, E names training tasks by them and
     # places a test task by the wrong neighbour; every preset hides them from E (context.hidden_obs).
     task_irrelevant_obs: tuple[int, ...] = ()
+    # Transitions per anchor / positive / negative for CORRO's InfoNCE (their embeddings averaged).
+    # Where tasks differ in dynamics alone, one transition carries a few percent of task signal:
+    # CORRO's encoder trained on single ones barely tells Hopper-Param's tasks apart, on sets of 8
+    # it names every task (docs/results/hopper-param.md). Every preset takes the family's value.
+    corro_set_size: int = 1
     # Which suite the family belongs to, declared by each: what presets are tuned for (episode length,
     # expert kind, data sizes). A new family picks the suite whose settings suit it.
     suite: Literal["toy", "mujoco", "metaworld"]

@@ -47,6 +47,7 @@ class _ParamFamily(MujocoFamily):
     shapes: dict[str, tuple[int, ...]]
     fields: tuple[str, ...] = FIELDS
     alive_bonus = 1.0
+    corro_set_size = 8  # the tasks differ in dynamics only
 
     @property
     def n_params(self) -> int:
