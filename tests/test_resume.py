@@ -121,9 +121,11 @@ def test_cli_reports_a_busy_stage_in_one_line(tmp_path, capsys):
     assert "error: pretrain of" in err and "already running in another process" in err and "Traceback" not in err
 
 
-def test_an_evaluation_meta_tests_while_another_process_writes_results_and_then_waits_its_turn(tmp_path):
-    """Two `run --seeds s` on one run directory: the results files are written by one process at a
-    time, but a held results lock neither stops another seed's meta-test nor fails it; it waits."""
+def test_an_evaluation_waits_for_another_process_on_its_seed_and_on_the_results_files(tmp_path):
+    """Two processes on one run directory (two `run --seeds s`, or an experiment's job beside a
+    hand-run `evaluate`): a seed being evaluated elsewhere and the results files being written
+    elsewhere each make this evaluation wait its turn, not fail; the meta-test itself runs while
+    the results lock is held."""
     import json
 
     from metadiffuser import pipeline
@@ -136,16 +138,21 @@ def test_an_evaluation_meta_tests_while_another_process_writes_results_and_then_
     pipeline.run_all(cfg, run.root, log=lambda *_: None, progress=False)
     (run.root / "evaluations.json").unlink()  # so seed 0 is meta-tested again
     run.results()[0].unlink()
-    held = StageLock(run.root / "evaluate.lock", "another process's results").__enter__()
+    held = {
+        "the evaluation of seed 0": StageLock(run.seed_dir(0) / "evaluate.lock", "another process's seed 0").__enter__(),
+        "the results of": StageLock(run.root / "evaluate.lock", "another process's results").__enter__(),
+    }
     log: list[str] = []
 
     def record(line: str) -> None:
         log.append(line)
-        if line.startswith("waiting for"):
-            held.__exit__(None, None, None)  # the other process finishes writing
+        for what, lock in held.items():
+            if line.startswith(f"waiting for {what}"):
+                lock.__exit__(None, None, None)  # the other process finishes
 
     records = pipeline.evaluate(cfg, run, log=record, progress=False)
-    assert log[0].startswith("[evaluate] seed 0 expert:") and log[1].startswith("waiting for the results of") and len(log) == 2
+    assert log[0].startswith("waiting for the evaluation of seed 0") and log[1].startswith("[evaluate] seed 0 expert:")
+    assert log[2].startswith("waiting for the results of") and len(log) == 3
     assert [r["seed"] for r in json.loads(run.results()[0].read_text())] == [r["seed"] for r in records] == [0]
 
 

@@ -133,14 +133,16 @@ def _check_snapshot(cfg: Config) -> None:
         raise ValueError(f"--eval.snapshot evaluates a plan generator kept during training; agent {cfg.agent!r} keeps no snapshots")
 
 
-def _seed_lock(run: RunDir, seed: int, tag: str) -> StageLock:
-    return StageLock(run.seed_dir(seed) / f"evaluate{'-' + tag if tag else ''}.lock", f"evaluation of seed {seed} of {run.root}")
+def _seed_lock(run: RunDir, seed: int, tag: str, log: Log) -> StageLock:
+    """Waits where another process evaluates the same seed (an experiment's job beside a hand-run
+    `evaluate`): afterwards its records are in the cache, and this one takes them from there."""
+    return StageLock(run.seed_dir(seed) / f"evaluate{'-' + tag if tag else ''}.lock", f"the evaluation of seed {seed} of {run.root}", wait=True, log=log)
 
 
 def _evaluate_one_seed(cfg: Config, run: RunDir, seed: int, tag: str, shared: _MetaTest, log, progress: bool) -> tuple[list[dict], list[dict]]:
     """(records, timings) of one seed for each warm start: from the evaluation cache where the same
     models and settings were evaluated before, else by meta-testing (and then cached)."""
-    with _seed_lock(run, seed, tag):
+    with _seed_lock(run, seed, tag, log):
         cache = EvaluationCache(run.root / "evaluations.json")  # read now: another process may have filled it
         keys = evaluation_keys(cfg, run, seed, agent_of(cfg).sections)
         records, timings, agent = [], [], None
