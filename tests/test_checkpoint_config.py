@@ -130,11 +130,10 @@ def test_dynamics_families_give_corro_sets_of_8_in_every_preset_and_other_encode
             assert cfg.context.corro_set_size == size, (env, preset)
             assert cfg.context.targets_per_task >= 2 * size  # the anchor's and the positive's sets
     hopper = make_config("hopper-param", "cpu")
-    single = dataclasses.replace(hopper, context=dataclasses.replace(hopper.context, corro_set_size=1))
+
+    def ctx(encoder, size):
+        return dataclasses.replace(hopper, context=dataclasses.replace(hopper.context, encoder=encoder, corro_set_size=size))
+
     for encoder in ("learned", "focal"):
-        enc = {"encoder": encoder} if encoder != "learned" else {}
-        a, b = (dataclasses.replace(c, context=dataclasses.replace(c.context, **enc)) for c in (hopper, single))
-        assert a.section_hash("data", "context") == b.section_hash("data", "context")
-    corro = {"encoder": "corro"}
-    a, b = (dataclasses.replace(c, context=dataclasses.replace(c.context, **corro)) for c in (hopper, single))
-    assert a.section_hash("context") != b.section_hash("context")
+        assert ctx(encoder, 8).section_hash("data", "context") == ctx(encoder, 1).section_hash("data", "context")
+    assert ctx("corro", 8).section_hash("context") != ctx("corro", 1).section_hash("context")

@@ -136,7 +136,7 @@ def _check_snapshot(cfg: Config) -> None:
 def _seed_lock(run: RunDir, seed: int, tag: str, log: Log) -> StageLock:
     """Waits where another process evaluates the same seed (an experiment's job beside a hand-run
     `evaluate`): afterwards its records are in the cache, and this one takes them from there."""
-    return StageLock(run.seed_dir(seed) / f"evaluate{'-' + tag if tag else ''}.lock", f"the evaluation of seed {seed} of {run.root}", wait=True, log=log)
+    return StageLock(run.evaluate_lock(tag, seed), f"the evaluation of seed {seed} of {run.root}", wait=True, log=log)
 
 
 def _evaluate_one_seed(cfg: Config, run: RunDir, seed: int, tag: str, shared: _MetaTest, log, progress: bool) -> tuple[list[dict], list[dict]]:
@@ -195,7 +195,7 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log: Log = print, progress
         recs, times = _evaluate_one_seed(cfg, run, seed, tag, shared, log, progress)
         records += recs
         timings += times
-    with StageLock(run.root / f"evaluate{'-' + tag if tag else ''}.lock", f"the results of {run.root}", wait=True, log=log):
+    with StageLock(run.evaluate_lock(tag), f"the results of {run.root}", wait=True, log=log):
         # wall-clock numbers live apart from the results, so equal seeds give identical results.json
         atomic_write_text(run.timings(tag), json.dumps(timings, indent=2))
         write_report(cfg, run, records, tag)
@@ -204,7 +204,10 @@ def evaluate(cfg: Config, run: RunDir, tag: str = "", log: Log = print, progress
 
 def results_table(records: list[dict]) -> str:
     """The Markdown table of a run's evaluation records (one row per method and warm start)."""
-    rows = summarize(records)
+    return _rows_table(summarize(records))
+
+
+def _rows_table(rows: list[dict]) -> str:
     return markdown_table(rows, summary_columns(rows))
 
 
@@ -212,7 +215,7 @@ def write_report(cfg: Config, run: RunDir, records: list[dict], tag: str = "") -
     rpath, mpath, cpath = run.results(tag)
     write_results(rpath, records)
     rows = summarize(records)
-    table = results_table(records)
+    table = _rows_table(rows)
     atomic_write_text(cpath, csv_table(rows, summary_columns(rows)))
     timing = json.loads(run.timings(tag).read_text()) if run.timings(tag).exists() else []
     ms = float(np.mean([t["ms_per_step"] for t in timing])) if timing else float("nan")

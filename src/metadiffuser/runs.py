@@ -80,6 +80,10 @@ class RunDir:
     def timings(self, tag: str = "") -> Path:
         return self.root / f"timings{'-' + tag if tag else ''}.json"
 
+    def evaluate_lock(self, tag: str = "", seed: int | None = None) -> Path:
+        """The lock of one seed's evaluation under `tag`, or (seed None) of writing the results files."""
+        return (self.root if seed is None else self.seed_dir(seed)) / f"evaluate{'-' + tag if tag else ''}.lock"
+
     def results(self, tag: str = "") -> tuple[Path, Path, Path]:
         suffix = f"-{tag}" if tag else ""
         return self.root / f"results{suffix}.json", self.root / f"report{suffix}.md", self.root / f"results{suffix}.csv"
@@ -90,7 +94,7 @@ R = TypeVar("R")
 
 
 def locked(kind: str) -> Callable[[Callable[Concatenate[Config, RunDir, P], R]], Callable[Concatenate[Config, RunDir, P], R]]:
-    """Run a stage under a StageLock: one process per (run, stage, seed or tag) at a time. The
+    """Run a stage under a StageLock: one process per (run, stage, seed) at a time. The
     stage keeps its signature (cfg, run, ...), so mypy checks every call through the lock."""
 
     def deco(fn: Callable[Concatenate[Config, RunDir, P], R]) -> Callable[Concatenate[Config, RunDir, P], R]:
