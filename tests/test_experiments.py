@@ -215,8 +215,12 @@ def test_publish_copies_the_tables_under_experiment_env_names_and_names_a_missin
         publish_tables(exp, "point-robot", out, dest)
     (out / "main.md").write_text("# table\n")
     (out / "main.csv").write_text("column\nMetaDiffuser\n")
+    with pytest.raises(FileNotFoundError, match="main.records.json"):
+        publish_tables(exp, "point-robot", out, dest)
+    assert not dest.exists() or not any(dest.iterdir())  # nothing published until every file is there
+    (out / "main.records.json").write_text("{}")
     paths = publish_tables(exp, "point-robot", out, dest)
-    assert [p.name for p in paths] == ["main-point-robot.md", "main-point-robot.csv"]
+    assert [p.relative_to(dest).as_posix() for p in paths] == ["main-point-robot.md", "main-point-robot.csv", "records/main-point-robot.json"]
     assert (dest / "main-point-robot.csv").read_text() == "column\nMetaDiffuser\n"
 
 

@@ -148,7 +148,7 @@ def experiment_parser(prog: str, experiments: dict) -> argparse.ArgumentParser:
     pre = argparse.ArgumentParser(
         prog=prog,
         add_help=False,
-        usage=f"{prog} --env E [--preset P] [--seeds 0 1 2] [--arm-seeds 0] [--arms COLUMN ...] [--out DIR] [--publish DIR] [--executor local|ray] [CONFIG FLAGS]",
+        usage=f"{prog} --env E [--preset P] [--seeds 0 1 2] [--arm-seeds 0] [--arms COLUMN ...] [--out DIR] [--publish DIR] [--carry DIR] [--executor local|ray] [CONFIG FLAGS]",
         description=f"Run one of the paper's tables (NAME: {' '.join(experiments)}) and write NAME.md / .csv / .png beside the paper's numbers.",
         epilog="CONFIG FLAGS: any field of the preset's config (--seeds, --threads, --planner.solver ddim, ...); "
         "`metadiffuser experiment NAME --env E --help` lists them all.",
@@ -163,7 +163,15 @@ def experiment_parser(prog: str, experiments: dict) -> argparse.ArgumentParser:
     pre.add_argument(
         "--arms", nargs="+", default=None, help="run only these columns (a column, or its first word: Prompt-DT takes its three warm starts); the Oracle is always kept"
     )
-    pre.add_argument("--publish", type=Path, default=None, help="also copy the tables to DIR/<experiment>-<env>.md|.csv (e.g. docs/results)")
+    pre.add_argument(
+        "--publish", type=Path, default=None, help="also copy the tables to DIR/<experiment>-<env>.md|.csv (e.g. docs/results) and their per-seed records to DIR/records/"
+    )
+    pre.add_argument(
+        "--carry",
+        type=Path,
+        default=None,
+        help="add the seeds and columns that DIR/records/<experiment>-<env>.json holds and this run lacks, where their config hash is this run's (e.g. docs/results)",
+    )
     pre.add_argument("--executor", default="local", choices=("local", "ray"), help="where the jobs run: here, in order, or as Ray tasks")
     pre.add_argument("--address", default=None, help="--executor ray: the cluster to join (default: start a local one)")
     pre.add_argument("--ray.num-cpus", dest="ray_num_cpus", type=float, default=1.0, help="--executor ray: CPUs each task declares")
@@ -190,7 +198,7 @@ def experiment_main(argv: list[str]) -> int:
     out = known.out or Path("runs") / "experiments" / f"{cfg.env}-{cfg.preset}"
     executor = RayExecutor(known.address, known.ray_num_cpus, known.ray_num_gpus) if known.executor == "ray" else None
     arm_seeds = None if known.arm_seeds is None else tuple(known.arm_seeds)
-    run_experiment(exp, cfg, out, progress=not known.quiet, executor=executor, arm_seeds=arm_seeds)
+    run_experiment(exp, cfg, out, progress=not known.quiet, executor=executor, arm_seeds=arm_seeds, carry=known.carry)
     print((out / f"{exp.name}.md").read_text())
     if known.publish is not None:
         for path in publish_tables(exp, cfg.env, out, known.publish):

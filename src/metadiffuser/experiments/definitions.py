@@ -68,7 +68,11 @@ class Experiment:
     arms: tuple[Arm, ...]
     missing: tuple[str, ...] = ()  # paper columns this library does not implement yet
     claims: tuple[Claim, ...] = ()  # the paper's orderings, reported as holding or not
-    left_out: tuple[str, ...] = ()  # columns `select_arms` (--arms) dropped from this run
+    dropped: tuple[Arm, ...] = ()  # arms `select_arms` (--arms) left out of this run
+
+    @property
+    def left_out(self) -> tuple[str, ...]:
+        return tuple(a.column for a in self.dropped)
 
 
 def _sweep(key: str, label: str, values) -> tuple[Arm, ...]:
@@ -146,7 +150,7 @@ def select_arms(exp: Experiment, names: tuple[str, ...]) -> Experiment:
     if unknown:
         raise ValueError(f"--arms {' '.join(map(repr, unknown))}: not a column of {exp.name}; its columns: {', '.join(a.column for a in exp.arms)}")
     keep = tuple(a for a in exp.arms if a.oracle or any(_names_arm(n, a) for n in names))
-    return replace(exp, arms=keep, left_out=exp.left_out + tuple(a.column for a in exp.arms if a not in keep))
+    return replace(exp, arms=keep, dropped=exp.dropped + tuple(a for a in exp.arms if a not in keep))
 
 
 def _names_arm(name: str, arm: Arm) -> bool:

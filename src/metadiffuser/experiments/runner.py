@@ -21,12 +21,13 @@ import numpy as np
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import Config, with_overrides
 from metadiffuser.evaluation.report import csv_table, fraction_of_oracle, markdown_table, read_results
+from metadiffuser.experiments.carried import ColumnRecords, carried_text, carry_hash, merge, read_records, records_path, write_records
 from metadiffuser.experiments.cost import TableCost, table_cost
 from metadiffuser.experiments.definitions import Arm, Experiment
 from metadiffuser.experiments.jobs import Job, LocalExecutor, eval_only, run_jobs, settings_diff, tagged_evaluation
 from metadiffuser.experiments.paper_tables import paper_fraction, paper_value
 from metadiffuser.presets import make_config
-from metadiffuser.provenance import provenance_line
+from metadiffuser.provenance import code_revision, provenance_line
 from metadiffuser.runs import RunDir
 from metadiffuser.runtime import Log
 
@@ -89,10 +90,14 @@ def _ancestors(jobs: dict[str, Job], keys: list[str]) -> set[str]:
     return seen
 
 
-def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
-    recs = [r for r in read_results(path) if r["warm_start"] == arm.warm_start]
+def arm_records(arm: Arm, path: Path) -> list[dict]:
+    """The records of `arm`'s column in its results file: one per seed, of the arm's warm start."""
+    return [r for r in read_results(path) if r["warm_start"] == arm.warm_start]
+
+
+def summarize_arm(exp: Experiment, arm: Arm, recs: list[dict], env: str) -> dict:
     if not recs:
-        raise ValueError(f"{path} has no {arm.warm_start} warm-start records for {arm.column}")
+        raise ValueError(f"no {arm.warm_start} warm-start records for {arm.column}")
     oracle = float(np.mean([r["oracle_return"] for r in recs]))
     per_seed = [r["oracle_return"] if arm.oracle else r["mean_return"] for r in recs]
     mean = float(np.mean(per_seed))
@@ -117,9 +122,20 @@ def summarize_arm(exp: Experiment, arm: Arm, path: Path, env: str) -> dict:
 COLUMNS = ["column", "seeds", "mean_return", "seed_std", "oracle_return", "fraction_of_oracle", "paper_return", "paper_fraction"]
 
 
-def run_experiment(exp: Experiment, base: Config, out: Path, log: Log = print, progress: bool = True, executor=None, arm_seeds: tuple[int, ...] | None = None) -> list[dict]:
+def run_experiment(
+    exp: Experiment,
+    base: Config,
+    out: Path,
+    log: Log = print,
+    progress: bool = True,
+    executor=None,
+    arm_seeds: tuple[int, ...] | None = None,
+    carry: Path | None = None,
+) -> list[dict]:
     """Runs the experiment's jobs on `executor` (default: LocalExecutor, here and in order; a
-    RayExecutor spreads them over a cluster with the same results), then writes its tables."""
+    RayExecutor spreads them over a cluster with the same results), then writes its tables. With
+    `carry` (a folder tables were published to), the seeds and left-out columns its records hold
+    under the same config hash join the table (experiments/carried.py)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     arms = []
@@ -131,12 +147,37 @@ def run_experiment(exp: Experiment, base: Config, out: Path, log: Log = print, p
     jobs, paths = plan_experiment(replace(exp, arms=tuple(arms)), base, out, arm_seeds)
     log(f"[experiment] {exp.name}: {len(jobs)} jobs for {len(arms)} arms: {', '.join(a.column for a in arms)}")
     (executor or LocalExecutor()).run(jobs, log, progress)
-    rows = [summarize_arm(exp, arm, paths[arm.column], base.env) for arm in arms]
-    write_tables(exp, base, out, rows, arm_seeds, cost=table_cost(paths[arm.column] for arm in arms))
+    published = read_records(records_path(carry, exp.name, base.env), base.env) if carry is not None else {}
+    code = code_revision()
+    columns: list[tuple[Arm, str, list[dict], list[dict]]] = []  # arm, config hash, its records, the carried ones
+    for arm in _table_arms(exp, arms):
+        own = [{**r, "code": r.get("code", code)} for r in arm_records(arm, paths[arm.column])] if arm.column in paths else []
+        want = carry_hash(base if arm.oracle else with_overrides(base, arm.overrides))
+        recs, extra, why = merge(own, published.get(arm.column), want, arm.warm_start)
+        if why:
+            log(f"[experiment] {why}")
+        if extra:
+            log(f"[experiment] {arm.column}: seeds {[r['seed'] for r in extra]} carried from {carry}")
+        if recs or arm.column in paths:  # an arm of this run without records is an error (summarize_arm)
+            columns.append((arm, want, recs, extra))
+    rows = [summarize_arm(exp, arm, recs, base.env) for arm, _, recs, _ in columns]
+    write_records(out / f"{exp.name}.records.json", base.env, [ColumnRecords(arm.column, h, tuple(recs)) for arm, h, recs, _ in columns])
+    shown = replace(exp, dropped=tuple(a for a in exp.dropped if a.column not in {arm.column for arm, *_ in columns}))
+    note = carried_text({arm.column: extra for arm, _, _, extra in columns}, f"`{records_path(carry, exp.name, base.env)}`") if carry is not None else ""
+    write_tables(shown, base, out, rows, arm_seeds, cost=table_cost(paths[arm.column] for arm in arms), note=note)
     return rows
 
 
-def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict], arm_seeds: tuple[int, ...] | None = None, cost: TableCost | None = None) -> Path:
+def _table_arms(exp: Experiment, arms: list[Arm]) -> list[Arm]:
+    """The run's arms, then the arms `--arms` left out (their columns can only come from carried
+    records), the Oracle last."""
+    ordered = [a for a in arms if not a.oracle] + list(exp.dropped)
+    return ordered + [a for a in arms if a.oracle]
+
+
+def write_tables(
+    exp: Experiment, base: Config, out: Path, rows: list[dict], arm_seeds: tuple[int, ...] | None = None, cost: TableCost | None = None, note: str = ""
+) -> Path:
     """The table as Markdown (with the paper's orderings, the cost of its runs and the settings that
     made it) and CSV (the rows alone, so that the same runs give the same bytes), and its plot."""
     columns = COLUMNS + (["success_rate", "oracle_success_rate"] if rows and all("success_rate" in r for r in rows) else [])
@@ -144,6 +185,7 @@ def write_tables(exp: Experiment, base: Config, out: Path, rows: list[dict], arm
     missing = f"\nNot implemented yet (paper columns): {', '.join(exp.missing)}.\n" if exp.missing else ""
     if exp.left_out:
         missing += f"\nLeft out of this run (`--arms`): {', '.join(exp.left_out)}.\n"
+    missing += note
     cost_line = f"{cost.text()}\n\n" if cost else ""
     text = (
         f"# {exp.title} ({base.env})\n\n{table}\n{missing}{claims_text(exp, rows)}\n{cost_line}"
@@ -172,17 +214,18 @@ def _arm_seeds_text(base: Config, arm_seeds: tuple[int, ...] | None) -> str:
 
 def publish_tables(exp: Experiment, env: str, out: Path, dest: Path) -> list[Path]:
     """Copies the experiment's Markdown and CSV tables to `dest/<experiment>-<env>.md|.csv`: the
-    names docs/results/ keeps them under (the Markdown ends with the code revision and config hash)."""
+    names docs/results/ keeps them under (the Markdown ends with the code revision and config hash),
+    and its per-seed records to `dest/records/<experiment>-<env>.json`, which `--carry dest` reads."""
     dest.mkdir(parents=True, exist_ok=True)
-    written = []
-    for ext in ("md", "csv"):
-        src = out / f"{exp.name}.{ext}"
+    sources = {dest / f"{exp.name}-{env}.{ext}": out / f"{exp.name}.{ext}" for ext in ("md", "csv")}
+    sources[records_path(dest, exp.name, env)] = out / f"{exp.name}.records.json"
+    for src in sources.values():
         if not src.exists():
             raise FileNotFoundError(f"{src} does not exist: run the experiment before publishing its tables")
-        target = dest / f"{exp.name}-{env}.{ext}"
+    for target, src in sources.items():
+        target.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(target, src.read_text())
-        written.append(target)
-    return written
+    return list(sources)
 
 
 def claims_text(exp: Experiment, rows: list[dict]) -> str:
