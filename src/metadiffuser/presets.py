@@ -134,9 +134,11 @@ FEW_TASKS_CPU = {"data.episodes_per_task": 100}  # Cheetah-Dir's two tasks
 # MuJoCo families that plan 16 steps ahead (Cheetah-Vel, Cheetah-Dir): a two-level U-Net (a third level
 # would work on windows of 4 steps) at twice the learning rate, warmed up over 500 steps and decayed along a
 # cosine to 0.1x at its last step, for 20k steps. On Cheetah-Vel it ends at -42.1 +- 1.6 over 3 seeds in
-# 790-890 core-seconds per seed, against the three-level 30k-step recipe's -40.7 in ~4450: a fifth of the
-# cost for ~1.4 of return (docs/results/training-cost.md). At H = 32 (Ant-Dir) the same schedule trails the
-# constant rate at equal core-time, so the longer plans keep MUJOCO_CPU's recipe.
+# ~670 core-seconds per seed (one thread beside one job), against the three-level 30k-step recipe's -40.7
+# in ~1980 on the same clock: a third of the cost for ~1.4 of return; batch 128 for 10k steps scores the same
+# (-41.3 / -42.2, seeds 0 / 1) in 460-540, not switched because the published H = 16 tables ran this recipe
+# (docs/results/training-cost.md). At H = 32 (Ant-Dir) the same schedule trails the constant rate at equal
+# core-time, so the longer plans take LONG_PLAN_CPU below.
 SHORT_PLAN_CPU = {
     "diffusion.dim_mults": (1, 2),
     "diffusion.steps": 20_000,
@@ -161,7 +163,9 @@ LONG_PLAN_CPU = {
 # Meta-World ML1 on 2 CPU cores: 500-step episodes of a 39-D robot, 50 train goals. Few episodes per
 # goal (4 per quality; the scripted expert with 0.1 action noise), 2 test episodes per goal, half the
 # MuJoCo preset's training steps (the 39-D robot's plans cost ~1.6x a Cheetah's per step); collect ~7
-# CPU-minutes, train ~30, evaluate ~5 per quality.
+# CPU-minutes, train ~30, evaluate ~5 per quality. It keeps the three-level U-Net at H = 16: the MuJoCo H = 16
+# recipe (SHORT_PLAN_CPU) scores 4366.5 on reach against its 4605.2 at 0.8x the core-time (seed 0,
+# docs/results/training-cost.md).
 METAWORLD_CPU = {
     **MUJOCO_CPU,
     "data.episodes_per_task": 4,
