@@ -133,13 +133,15 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     from metadiffuser.visualization.figures import plt, save
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for name in dict.fromkeys(r["recipe"] for r in rows):
+    names = list(dict.fromkeys(r["recipe"] for r in rows))
+    colours = plt.cm.tab20(np.linspace(0, 1, 20))  # distinct colours for up to 20 recipes, then marker shapes too
+    for i, name in enumerate(names):
         mine = [r for r in rows if r["recipe"] == name]
         steps = sorted({r["step"] for r in mine})
         x = [np.mean([r["train_core_seconds"] for r in mine if r["step"] == s]) / 3600 for s in steps]
         y = [np.mean([r["return"] for r in mine if r["step"] == s]) for s in steps]
         n_seeds = len({r["seed"] for r in mine})
-        ax.plot(x, y, marker="o", label=f"{name} ({n_seeds} seed{'s' if n_seeds > 1 else ''})")
+        ax.plot(x, y, marker="osD^v"[i // 20 % 5], color=colours[i % 20], label=f"{name} ({n_seeds} seed{'s' if n_seeds > 1 else ''})")
     ax.axhline(rows[0]["oracle"], color="k", ls="--", lw=1, label="our Oracle")
     ax.set_xlabel("diffusion training core-hours")
     ax.set_ylabel("mean test return")
