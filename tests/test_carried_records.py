@@ -76,3 +76,16 @@ def test_a_records_file_of_another_env_or_broken_is_refused_by_name(published, t
     with pytest.raises(ValueError, match="not valid JSON"):
         read_records(bad, "point-robot")
     assert read_records(tmp_path / "absent.json", "point-robot") == {}
+
+
+def test_the_cli_publishes_records_and_carries_them_into_a_table_of_one_arm(tmp_path, capsys):
+    from metadiffuser.cli import main
+
+    flags = ["--env", "point-robot", "--preset", "quick", "--quiet", "--threads", "1", "--eval.warm_starts", "expert", "--eval.episodes_per_task", "1"]
+    docs = tmp_path / "docs"
+    assert main(["experiment", "dual-guide", *flags, "--seeds", "0", "--out", str(tmp_path / "a"), "--publish", str(docs)]) == 0
+    assert (docs / "records" / "dual-guide-point-robot.json").exists()
+    capsys.readouterr()
+    assert main(["experiment", "dual-guide", *flags, "--seeds", "1", "--out", str(tmp_path / "b"), "--carry", str(docs), "--arms", "lambda=0"]) == 0
+    md = (tmp_path / "b" / "dual-guide.md").read_text()
+    assert "| lambda=0 | 2 |" in md and "| lambda=2 | 1 |" in md and "lambda=2 seeds [0]" in md
