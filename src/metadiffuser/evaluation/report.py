@@ -47,11 +47,16 @@ def write_results(path: Path, records: list[dict]) -> None:
 
 def read_results(path: Path) -> list[dict]:
     recs = json.loads(Path(path).read_text())
+    check_records(recs, str(path))
+    return recs
+
+
+def check_records(recs: list[dict], where: str) -> None:
+    """Every record has the fields tables read; `where` names the file (and column) in the error."""
     for r in recs:
         missing = set(RECORD_KEYS) - set(r)
         if missing:
-            raise ValueError(f"{path}: a result record lacks {sorted(missing)}")
-    return recs
+            raise ValueError(f"{where}: a result record lacks {sorted(missing)}")
 
 
 def summarize(records: list[dict], label_keys: tuple[str, ...] = ("env", "method", "warm_start")) -> list[dict]:

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from metadiffuser.checkpoint import atomic_write_text
 from metadiffuser.config import Config, with_overrides
-from metadiffuser.evaluation.report import RECORD_KEYS
+from metadiffuser.data.episodes import QUALITIES
+from metadiffuser.evaluation.report import RECORD_KEYS, check_records
 from metadiffuser.provenance import config_hash
 
 _KEPT = RECORD_KEYS + ("success_rate", "oracle_success_rate", "code")
@@ -32,7 +33,7 @@ def carry_hash(cfg: Config) -> str:
     """The config hash records are carried under. Which warm starts a run evaluates only selects
     records (each names its own), so it is left out: Table 1 run on expert data and Table 2 on all
     three carry into each other."""
-    return config_hash(with_overrides(cfg, {"eval.warm_starts": ("expert", "medium", "random")}))
+    return config_hash(with_overrides(cfg, {"eval.warm_starts": QUALITIES}))
 
 
 @dataclass(frozen=True)
@@ -66,10 +67,7 @@ def read_records(path: Path, env: str) -> dict[str, ColumnRecords]:
         raise ValueError(f"{path} holds records of format {body.get('format')!r} for env {body.get('env')!r}, not format {FORMAT} for {env!r}")
     out = {}
     for column, entry in body["columns"].items():
-        for r in entry["records"]:
-            missing = set(RECORD_KEYS) - set(r)
-            if missing:
-                raise ValueError(f"{path}: a record of {column!r} lacks {sorted(missing)}")
+        check_records(entry["records"], f"{path}, column {column!r}")
         out[column] = ColumnRecords(column, entry["config_hash"], tuple(entry["records"]))
     return out
 

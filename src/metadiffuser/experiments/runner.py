@@ -147,7 +147,8 @@ def run_experiment(
     jobs, paths = plan_experiment(replace(exp, arms=tuple(arms)), base, out, arm_seeds)
     log(f"[experiment] {exp.name}: {len(jobs)} jobs for {len(arms)} arms: {', '.join(a.column for a in arms)}")
     (executor or LocalExecutor()).run(jobs, log, progress)
-    published = read_records(records_path(carry, exp.name, base.env), base.env) if carry is not None else {}
+    source = records_path(carry, exp.name, base.env) if carry is not None else None
+    published = read_records(source, base.env) if source is not None else {}
     code = code_revision()
     columns: list[tuple[Arm, str, list[dict], list[dict]]] = []  # arm, config hash, its records, the carried ones
     for arm in _table_arms(exp, arms):
@@ -157,13 +158,13 @@ def run_experiment(
         if why:
             log(f"[experiment] {why}")
         if extra:
-            log(f"[experiment] {arm.column}: seeds {[r['seed'] for r in extra]} carried from {carry}")
+            log(f"[experiment] {arm.column}: seeds {[r['seed'] for r in extra]} carried from {source}")
         if recs or arm.column in paths:  # an arm of this run without records is an error (summarize_arm)
             columns.append((arm, want, recs, extra))
     rows = [summarize_arm(exp, arm, recs, base.env) for arm, _, recs, _ in columns]
     write_records(out / f"{exp.name}.records.json", base.env, [ColumnRecords(arm.column, h, tuple(recs)) for arm, h, recs, _ in columns])
     shown = replace(exp, dropped=tuple(a for a in exp.dropped if a.column not in {arm.column for arm, *_ in columns}))
-    note = carried_text({arm.column: extra for arm, _, _, extra in columns}, f"`{records_path(carry, exp.name, base.env)}`") if carry is not None else ""
+    note = carried_text({arm.column: extra for arm, _, _, extra in columns}, f"`{source}`") if source is not None else ""
     write_tables(shown, base, out, rows, arm_seeds, cost=table_cost(paths[arm.column] for arm in arms), note=note)
     return rows
 
