@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from metadiffuser.config import Config
+from metadiffuser.config import Config, with_overrides
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
 from metadiffuser.envs import TaskFamily
@@ -43,11 +43,14 @@ def load_agent(cfg: Config, run: RunDir, seed: int, device: torch.device) -> Age
     return agent
 
 
-def open_agent(path: Path, seed: int) -> tuple[RunDir, Config, TaskFamily, Agent]:
+def open_agent(path: Path, seed: int, snapshot: int = 0) -> tuple[RunDir, Config, TaskFamily, Agent]:
     """(run, config, family, agent) of an existing run, the agent on the config's device: what
-    tools that inspect a trained planner (bench/planner) start from."""
+    tools that inspect a trained planner (bench/planner) start from. `snapshot` > 0 plans with the
+    generator as it was after that many training steps (a snapshot the run kept)."""
     run = RunDir(path)
     cfg = load_config(run)
+    if snapshot:
+        cfg = with_overrides(cfg, {"eval.snapshot": snapshot})
     return run, cfg, family_of(cfg), load_agent(cfg, run, seed, resolve_device(cfg.device))
 
 
