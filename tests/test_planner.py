@@ -150,3 +150,39 @@ def test_no_cfg_when_the_null_context_was_never_trained():
         assert torch.allclose(p0.denoiser(z)(x, k), p.model(x, k, z))
         assert not torch.allclose(p.denoiser(z)(x, k), p.model(x, k, z))
     assert p0.with_config(p.cfg).uncond_trained is False
+
+
+def test_the_mean_rule_executes_the_mean_first_action_and_keeps_the_best_plan():
+    """planner.execute = "mean": the executed action is the mean over candidates of each first action
+    (in env units, clipped), the plan kept for warm starts is still the best-scored one, and with one
+    candidate both rules act alike."""
+    best, mean = _planner(), _planner(execute="mean")
+    obs = np.array([[0.2, -0.4], [1.0, 0.5]], dtype=np.float32)
+    z = torch.randn(2, 8)
+    plans, scores = best.plan(obs, z, torch.Generator().manual_seed(0))
+    a_best, kept_best = best.act_and_plan(obs, z, torch.Generator().manual_seed(0))
+    a_mean, kept_mean = mean.act_and_plan(obs, z, torch.Generator().manual_seed(0))
+    want_best = plans[torch.arange(2), scores.argmax(1), 0, 2:].numpy()
+    want_mean = plans[:, :, 0, 2:].mean(1).numpy()
+    assert np.allclose(a_best, np.clip(best.norms.act.unnormalize(want_best), -1, 1))
+    assert np.allclose(a_mean, np.clip(best.norms.act.unnormalize(want_mean), -1, 1))
+    assert not np.allclose(a_best, a_mean)
+    assert torch.equal(kept_best, kept_mean)
+    one_best, one_mean = _planner(n_candidates=1), _planner(n_candidates=1, execute="mean")
+    assert np.allclose(one_best.act(obs, z, torch.Generator().manual_seed(1)), one_mean.act(obs, z, torch.Generator().manual_seed(1)))
+
+
+def test_an_added_field_at_its_neutral_value_keeps_the_config_hash():
+    """planner.execute came after config hashes were published: at "best" it is left out of the hash,
+    so every published hash (and the records --carry matches) stays; "mean" is another config."""
+    import hashlib
+    import json
+
+    from metadiffuser.config import RUNTIME_KEYS, Config, with_overrides
+    from metadiffuser.provenance import config_hash
+
+    cfg = Config()
+    before = {k: v for k, v in cfg.to_json().items() if k not in RUNTIME_KEYS}
+    del before["planner"]["execute"]
+    assert config_hash(cfg) == hashlib.sha256(json.dumps(before, sort_keys=True).encode()).hexdigest()[:16]
+    assert config_hash(with_overrides(cfg, {"planner.execute": "mean"})) != config_hash(cfg)

@@ -139,6 +139,10 @@ class PlannerConfig:
     guide_on: Literal["x0", "xk"] = "x0"
     guide_space: Literal["eps", "x0"] = "eps"  # eps: paper eq. 8; x0: shift the x0 estimate directly
     n_candidates: int = 4  # plans per step; the one with the highest predicted return is executed
+    # which first action is executed: the best-scored candidate's (the paper's rule), or the mean of every
+    # candidate's first action, which averages out the behaviour data's action noise that the generator
+    # reproduces (bench/planner/action_noise.py); for unimodal action choices only: a mean blurs modes
+    execute: Literal["best", "mean"] = "best"
     temperature: float = 1.0  # scale of each step's sampling noise (DDPM, DDIM eta > 0); not of the starting noise, so no effect with DDIM eta = 0 or DPM-Solver++
     clip_denoised: float | None = 5.0
     # DPM-Solver++(2M) only: the last step at first order below 15 steps, as the reference implementation

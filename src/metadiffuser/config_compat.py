@@ -27,7 +27,12 @@ LATE_FIELDS: dict[str, dict] = {
 
 # Planner and eval fields added after evaluations were cached, with the value that reproduces the code
 # before them: evaluation keys leave them out at that value, so adding a field never invalidates old results.
-EVAL_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"lower_order_final": False}, "eval": {"weights": "ema"}}
+EVAL_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"lower_order_final": False, "execute": "best"}, "eval": {"weights": "ema"}}
+
+# Fields added after config hashes were published (each table's provenance line, the per-seed records that
+# `--carry` matches on), with their neutral value: at that value config_hash leaves them out, so adding a
+# field never changes a published hash.
+HASH_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"execute": "best"}}
 
 
 # Context fields that only one encoder reads (by name prefix): a run on another encoder leaves them out

@@ -16,7 +16,7 @@ from metadiffuser.config import DiffusionConfig, PlannerConfig
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
 from metadiffuser.data.prepare import Windows
-from metadiffuser.diffusion.guidance import return_guide
+from metadiffuser.diffusion.guidance import executed_action, return_guide
 from metadiffuser.diffusion.solvers import randn_on
 from metadiffuser.diffusion.train import apply_learning_rate, learning_rate, loss_weights
 from metadiffuser.nn.mlp import MLP
@@ -140,8 +140,7 @@ class CVAEPlanner:
 
     def act_and_plan(self, obs, z, generator=None, previous=None):
         plans, scores = self.plan(obs, z, generator)
-        best = plans[torch.arange(plans.shape[0]), scores.argmax(dim=1)]
-        a0 = best[:, 0, self.obs_dim :]
+        a0, best = executed_action(plans, scores, self.obs_dim, self.cfg.execute)
         return np.clip(self.norms.act.unnormalize(a0.cpu().numpy()), -1.0, 1.0), best
 
     def act(self, obs, z, generator=None) -> np.ndarray:

@@ -128,3 +128,16 @@ def dual_guide(reward: RewardModel, dynamics: DynamicsModel, obs_dim: int, lam: 
     if lam != 0:
         guides.append(DynamicsGuide(dynamics, obs_dim, weight=lam))
     return SumGuide(guides)
+
+
+def executed_action(plans: torch.Tensor, scores: torch.Tensor, obs_dim: int, execute: str = "best") -> tuple[torch.Tensor, torch.Tensor]:
+    """The normalised first action [N, act_dim] to execute and the plan [N, H, D] kept as executed,
+    from candidate plans [N, C, H, D] and their predicted returns [N, C]. The kept plan is the best-scored
+    one either way; `execute` = "mean" executes the mean of every candidate's first action instead of
+    the best one's (the same thing with one candidate)."""
+    best = plans[torch.arange(plans.shape[0]), scores.argmax(dim=1)]
+    if execute == "best":
+        return best[:, 0, obs_dim:], best
+    if execute == "mean":
+        return plans[:, :, 0, obs_dim:].mean(dim=1), best
+    raise ValueError(f"planner.execute must be 'best' or 'mean', got {execute!r}")

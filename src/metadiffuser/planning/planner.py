@@ -16,7 +16,7 @@ import torch
 from metadiffuser.config import PlannerConfig
 from metadiffuser.context.models import ContextModel
 from metadiffuser.data.normalizer import TrajectoryNormalizers
-from metadiffuser.diffusion.guidance import Guide, cfg_combine, dual_guide, return_guide
+from metadiffuser.diffusion.guidance import Guide, cfg_combine, dual_guide, executed_action, return_guide
 from metadiffuser.diffusion.process import GaussianDiffusion
 from metadiffuser.diffusion.solvers import SolverOptions, randn_on, sample, timesteps
 from metadiffuser.diffusion.train import first_state_mask
@@ -155,8 +155,7 @@ class Planner:
     ) -> tuple[np.ndarray, torch.Tensor]:
         """Actions [N, act_dim] and the executed (best) plans [N, H, D], normalised."""
         plans, scores = self.plan(obs, z, generator, previous)
-        best = plans[torch.arange(plans.shape[0]), scores.argmax(dim=1)]
-        a0 = best[:, 0, self.obs_dim :]
+        a0, best = executed_action(plans, scores, self.obs_dim, self.cfg.execute)
         return np.clip(self.norms.act.unnormalize(a0.cpu().numpy()), -1.0, 1.0), best
 
 
