@@ -49,6 +49,16 @@ def row(label: str, a: np.ndarray, expert: np.ndarray, spread: float | None) -> 
     return f"| {label} | {np.abs(err).mean():.3f} | {np.sqrt((err**2).mean()):.3f} | {s} |"
 
 
+def measure(name: str, cfg, agent, obs: np.ndarray, z: torch.Tensor, expert: np.ndarray, n_draws: int, variants: bool) -> None:
+    """The rows of one trained planner: a_0 over `n_draws` noise draws under each setting."""
+    settings = {"as evaluated": {}, **(VARIANTS if variants and cfg.diffusion.generator == "diffusion" else {})}
+    for label, opts in settings.items():
+        planner = agent.planner.with_config(dataclasses.replace(cfg.planner, **opts))
+        draws = np.stack([planner.act(obs, z, torch.Generator().manual_seed(1 + d)) for d in range(n_draws)])
+        print(row(f"{name}, {label}", draws.reshape(-1, draws.shape[-1]), np.tile(expert, (n_draws, 1)), float(draws.std(0).mean())))
+        print(row(f"{name}, {label}: mean of the draws", draws.mean(0), expert, None))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("runs", type=Path, nargs="+")
@@ -61,23 +71,17 @@ def main() -> None:
     torch.set_num_threads(1)
     print("| a_0 from | mean abs error to the noise-free expert | RMS error | spread over draws (std) |")
     print("|---|---|---|---|")
-    data_done = False
-    for path in args.runs:
+    for n, path in enumerate(args.runs):
+        # the states and z once per run: a snapshot is the plan generator's, the context model is the same
+        run, cfg, family, agent = open_agent(path, args.seed)
+        obs, data_act, z = warm_start_pairs(run, family, agent, args.states)
+        expert = family.expert_action(obs, task_params(family, args.states))
+        if n == 0:
+            print(row("the expert data's action", data_act, expert, None))
         for step in args.snapshots:
-            run, cfg, family, agent = open_agent(path, args.seed, step)
-            obs, data_act, z = warm_start_pairs(run, family, agent, args.states)
-            expert = family.expert_action(obs, task_params(family, args.states))
-            if not data_done:
-                print(row("the expert data's action", data_act, expert, None))
-                data_done = True
-            name = f"{method_name(cfg)} ({path.name}, seed {args.seed}{f', step {step}' if step else ''})"
-            diffusion = cfg.diffusion.generator == "diffusion"
-            variants = {"as evaluated": {}, **(VARIANTS if args.variants and diffusion else {})}
-            for label, opts in variants.items():
-                planner = agent.planner.with_config(dataclasses.replace(cfg.planner, **opts))
-                draws = np.stack([planner.act(obs, z, torch.Generator().manual_seed(1 + d)) for d in range(args.draws)])
-                print(row(f"{name}, {label}", draws.reshape(-1, draws.shape[-1]), np.tile(expert, (args.draws, 1)), float(draws.std(0).mean())))
-                print(row(f"{name}, {label}: mean of the draws", draws.mean(0), expert, None))
+            _, cfg_s, _, agent_s = open_agent(path, args.seed, step) if step else (run, cfg, family, agent)
+            name = f"{method_name(cfg_s)} ({path.name}, seed {args.seed}{f', step {step}' if step else ''})"
+            measure(name, cfg_s, agent_s, obs, z, expert, args.draws, args.variants)
 
 
 if __name__ == "__main__":

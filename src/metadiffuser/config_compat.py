@@ -29,10 +29,16 @@ LATE_FIELDS: dict[str, dict] = {
 # before them: evaluation keys leave them out at that value, so adding a field never invalidates old results.
 EVAL_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"lower_order_final": False, "execute": "best"}, "eval": {"weights": "ema"}}
 
-# Fields added after config hashes were published (each table's provenance line, the per-seed records that
-# `--carry` matches on), with their neutral value: at that value config_hash leaves them out, so adding a
+# Fields (by section) added after config hashes were published (each table's provenance line, the per-seed
+# records that `--carry` matches on): config_hash leaves each out at its neutral value above, so adding a
 # field never changes a published hash.
-HASH_ADDED_FIELDS: dict[str, dict[str, object]] = {"planner": {"execute": "best"}}
+HASH_ADDED_FIELDS: dict[str, tuple[str, ...]] = {"planner": ("execute",)}
+
+
+def hash_identity(section: str, d: dict) -> dict:
+    """A config section (as a dict) as config_hash sees it: without the HASH_ADDED_FIELDS at their neutral value."""
+    neutral = {**LATE_FIELDS.get(section, {}), **EVAL_ADDED_FIELDS.get(section, {})}
+    return without_neutral(d, {k: neutral[k] for k in HASH_ADDED_FIELDS.get(section, ())})
 
 
 # Context fields that only one encoder reads (by name prefix): a run on another encoder leaves them out

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from metadiffuser import __version__
 from metadiffuser.config import RUNTIME_KEYS, Config
-from metadiffuser.config_compat import HASH_ADDED_FIELDS, without_neutral
+from metadiffuser.config_compat import HASH_ADDED_FIELDS, hash_identity
 
 _SRC = Path(__file__).resolve().parent
 
@@ -55,7 +55,7 @@ def library_versions(names: tuple[str, ...] = RESULT_LIBRARIES) -> dict[str, str
 def config_hash(cfg: Config) -> str:
     """A short hash of every setting of `cfg` that can change a result (not seeds, threads, device: the
     table names its seeds, and the others change only speed or the last float digits)."""
-    settings = {k: without_neutral(v, HASH_ADDED_FIELDS[k]) if k in HASH_ADDED_FIELDS else v for k, v in cfg.to_json().items() if k not in RUNTIME_KEYS}
+    settings = {k: hash_identity(k, v) if k in HASH_ADDED_FIELDS else v for k, v in cfg.to_json().items() if k not in RUNTIME_KEYS}
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
